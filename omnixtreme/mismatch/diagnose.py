@@ -1,11 +1,11 @@
-"""Diagnosis: baseline replay -> noise floor -> torque-space screening -> multiple-shooting fit -> selection
--> verdict.
+"""Diagnosis: baseline replay -> noise floor -> torque-space screening -> exact fit -> selection on 1-s
+windows -> verdict.
 
 1. Replay the recording against the nominal plant in 1-s windows (multiple shooting) for the baseline
    residual and its localisation; calibrate the sensor noise and the replay floor on a simulated twin.
-2. Screen in torque space (`torque_space.py`, `signatures.py`): one-tick predictions decouple the joints,
-   so every library effect is tried on every suspect joint on that joint's own torque residual, and a greedy
-   forward selection proposes (effect, joint) claims with their close alternatives.
+2. Screen in torque space (`torque_space.py`, `signatures.py`, `screening.py`): one-tick predictions
+   decouple the joints, so every library effect is tried on every suspect joint on that joint's own torque
+   residual, and a greedy forward selection proposes (effect, joint) claims with their close alternatives.
 3. Fit the claims with exact one-tick replays on the training ticks (`fit.py`); where the screening left
    alternatives, fit them too and keep per joint the one with the lower torque-space BIC.
 4. Keep a claim only if the whole-robot training BIC of the 1-s replay needs it (leave-one-out) and it
@@ -51,12 +51,13 @@ class DiagnoseConfig:
     """... and its joint's held-out RMSE by this fraction."""
     ambiguity_bic: float = 10.0
     """Hypotheses of one joint whose training BIC differ by less than this are reported as hard to tell apart."""
+    significance: float = 1.5
+    """The replay flags a joint for screening (besides the torque-space suspects) when its RMSE exceeds this
+    multiple of its floor, and the floor by min_excess_rad: an inertia error integrates over a window."""
+    min_excess_rad: float = 3e-4
     unexplained_significance: float = 2.5
     """"unexplained" needs a joint's replay RMSE after the identified model above this multiple of the
     identified twin's floor (and above it by min_excess_rad) ..."""
-    min_excess_rad: float = 3e-4
-    """(also: the replay flags a joint for screening above `significance` times its floor and this excess)"""
-    significance: float = 1.5
     unexplained_chi2: float = 1.5
     """... and its torque-space chi-square per tick against the identified plant above this (1 = noise)."""
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import least_squares
 
 from omnixtreme.mismatch.effects import LIBRARY, make_effect
 from omnixtreme.mismatch.torque_space import TorqueResidual
@@ -94,14 +94,19 @@ def fit_analytic(res: TorqueResidual, name: str, j: int) -> tuple[np.ndarray, fl
             best = sol if best is None or sol.cost < best.cost else best
         th = np.array([best.x[0], best.x[0] + best.x[1], best.x[2]])
         return th, cost(th)
-    span = (lo[0], hi[0])  # action_delay: the library bounds are physical
-    grid = np.linspace(*span, 17)
-    costs = [cost([g]) for g in grid]
-    i = int(np.argmin(costs))
-    sol = minimize_scalar(lambda x: cost([x]), bounds=(grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]),
-                          method="bounded", options={"xatol": 1e-4 * (span[1] - span[0] + 1e-12)})
-    th = np.array([sol.x]) if sol.fun < costs[i] else np.array([grid[i]])
-    return th, cost(th)
+    # action_delay: the substep-averaged held target is piecewise linear in the delay, with kinks at multiples
+    # of the physics step, so the signature is too: exact least squares on each segment, best segment wins
+    h = res.plant.cfg.physics_dt
+    levels = np.arange(lo[0], hi[0] + 0.5 * h, h)
+    S = np.stack([predict(res, name, j, [d])[ok] * w for d in levels])
+    best = (float(y @ y), 0.0)
+    for a in range(len(levels) - 1):
+        dS = S[a + 1] - S[a]
+        t = float(np.clip((y - S[a]) @ dS / (dS @ dS + 1e-30), 0.0, 1.0))
+        c = float(np.sum((y - S[a] - t * dS) ** 2))
+        if c < best[0]:
+            best = (c, float(levels[a] + t * h))
+    return np.array([best[1]]), best[0]
 
 
 def fit_backlash(res: TorqueResidual, joints, steps: int = 17) -> dict[int, tuple[np.ndarray, float]]:
