@@ -3,6 +3,7 @@
     python tools/gpu_results.py experts  <root> --device "<card>" [--out docs/results]
     python tools/gpu_results.py distill  <root> --device "<card>"
     python tools/gpu_results.py residual <root> --device "<card>"
+    python tools/gpu_results.py expert_ab <root> --device "<card>"   # reads $OUT/expert_ab_variants.txt too
 
 Only reads what the runs wrote (history.json, summary.json, eval.json); every number in the tables is one of
 those. Each JSON carries the commands that reproduce it (tools/gpu_pipeline.sh phases) and the device.
@@ -206,9 +207,70 @@ def residual(root: Path, device: str) -> tuple[dict, str]:
     return result, "\n".join(md) + "\n"
 
 
+def plot_ab_curves(root: Path, runs: dict, out: Path) -> Path:
+    """Training body error and mean episode length against each run's own wall-clock (one curve per run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    for name, overrides in runs.items():
+        it = _load(root / "outputs" / name / "history.json")["iterations"]
+        t = [r["wall_s"] / 60 for r in it]
+        ax1.plot(t, [r["mpjpe_mm"] for r in it], lw=1, label=f"{name}: {overrides}")
+        ax2.plot(t, [r["episode_length"] for r in it], lw=1)
+    for target in (50, 40):
+        ax1.axhline(target, color="grey", ls=":", lw=0.8)
+    ax1.set(xlabel="wall-clock [min]", ylabel="training body error [mm]", title="expert A/B")
+    ax1.legend(fontsize=6)
+    ax2.set(xlabel="wall-clock [min]", ylabel="mean episode length [steps]")
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def expert_ab(root: Path, device: str) -> tuple[dict, str]:
+    """Single-clip experts trained side by side on one GPU, one per override set (gpu_pipeline.sh expert_ab)."""
+    variants = {}
+    for line in (root / "expert_ab_variants.txt").read_text().splitlines():
+        name, _, overrides = line.partition(": ")
+        variants[name.strip()] = overrides.strip()
+    rows = []
+    for name, overrides in variants.items():
+        run = root / "outputs" / name
+        summary, history = _load(run / "summary.json"), _load(run / "history.json")
+        it = history["iterations"]
+        clip = next(iter(summary["final_per_clip_mpjpe_mm"]))
+        at = lambda minutes: next((r["mpjpe_mm"] for r in it if r["wall_s"] >= 60 * minutes), None)  # noqa: E731
+        rows.append({"run": name, "overrides": overrides, "clip": clip, "iterations": summary["iterations"],
+                     "wall_s": summary["wall_s"], "ppo_env_steps_per_s": summary["ppo_env_steps_per_s"],
+                     "train_mpjpe_mm_at_1min": at(1), "train_mpjpe_mm_at_2min": at(2),
+                     "final_train_mpjpe_mm": summary["final_mpjpe_mm"],
+                     "min_episode_length": min(r["episode_length"] for r in it),
+                     "final_episode_length": it[-1]["episode_length"],
+                     "time_to_50mm_s": summary["time_to_mpjpe_s"]["all"]["50"],
+                     "time_to_40mm_s": summary["time_to_mpjpe_s"]["all"]["40"]})
+    result = {"what": "single-clip PPO experts trained concurrently on one GPU (equal wall-clock), one per "
+                      "override set; training body error = all worlds of the clip, noise and DR on",
+              "device": device, "commands": {"pipeline": PIPELINE.format(phase="expert_ab")}, "runs": rows}
+    md = [f"# Expert A/B ({device})", "", f"Reproduce: `{result['commands']['pipeline']}`. {result['what']}.", "",
+          "| run | overrides | iterations | PPO env steps/s | train err @1 min [mm] | @2 min | final [mm] | "
+          "min / final episode length | time to 50 / 40 mm [s] |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        md.append(f"| {r['run']} | `{r['overrides']}` | {r['iterations']} | {r['ppo_env_steps_per_s']:,.0f} | "
+                  f"{_fmt(r['train_mpjpe_mm_at_1min'])} | {_fmt(r['train_mpjpe_mm_at_2min'])} | "
+                  f"{_fmt(r['final_train_mpjpe_mm'])} | {r['min_episode_length']:.1f} / {r['final_episode_length']:.1f} | "
+                  f"{_fmt(r['time_to_50mm_s'], 0)} / {_fmt(r['time_to_40mm_s'], 0)} |")
+    result["_ab_plot"] = (root, variants)
+    md += ["", "![A/B curves](expert_ab_curves.png)"]
+    return result, "\n".join(md) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("phase", choices=("experts", "distill", "residual"))
+    parser.add_argument("phase", choices=("experts", "distill", "residual", "expert_ab"))
     parser.add_argument("root", type=Path, help="folder holding the unpacked outputs/")
     parser.add_argument("--device", required=True, help="the card the runs used, e.g. 'NVIDIA H200'")
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
@@ -223,8 +285,11 @@ def main() -> None:
             args.eval_json.write_text(json.dumps(data, indent=2) + "\n")
         result, md = experts(args.root, args.device, args.eval_json, args.notes)
     else:
-        result, md = {"distill": distill, "residual": residual}[args.phase](args.root, args.device)
+        result, md = {"distill": distill, "residual": residual,
+                      "expert_ab": expert_ab}[args.phase](args.root, args.device)
     args.out.mkdir(parents=True, exist_ok=True)
+    if "_ab_plot" in result:
+        plot_ab_curves(*result.pop("_ab_plot"), args.out / "expert_ab_curves.png")
     if "_plot" in result:
         history, title = result.pop("_plot")
         plot_expert_curves(history, args.out / f"{args.phase}_curves.png", title)
