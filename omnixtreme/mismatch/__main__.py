@@ -1,8 +1,11 @@
 """CLI: python -m omnixtreme.mismatch diagnose recording=<file.npz> [plant=<yaml>] out=<dir>
         python -m omnixtreme.mismatch benchmark out=<dir> [cases=N seed=S duration=SECONDS controls=N docs=true|false]
+                                                 [floating=N out_of_library=true|false]
 
 benchmark: `cases` concealed library-effect cases (cycling through every fitted effect), `controls` clean
-controls and two out-of-library effects; docs=true (default) writes docs/results/mismatch.{json,md}."""
+controls and two out-of-library effects; docs=true (default) writes docs/results/mismatch.{json,md}.
+floating=N (default 0) adds N floating-base cases (robot standing on the floor: mass_offset, ground_friction,
+clean control in turn) -> docs/results/mismatch_floating.{json,md}; out_of_library=false skips those two."""
 
 from __future__ import annotations
 
@@ -47,7 +50,9 @@ def main(argv: list[str] | None = None) -> int:
 
     run_benchmark(out=kv.get("out", "outputs/mismatch_benchmark"), cases=int(kv.get("cases", 33)),
                   seed=int(kv.get("seed", 0)), duration_s=float(kv.get("duration", 60)),
-                  controls=int(kv.get("controls", 6)), write_docs=kv.get("docs", "true").lower() != "false")
+                  controls=int(kv.get("controls", 6)), write_docs=kv.get("docs", "true").lower() != "false",
+                  floating=int(kv.get("floating", 0)),
+                  out_of_library=kv.get("out_of_library", "true").lower() != "false")
     return 0
 
 

@@ -140,13 +140,27 @@ HIGH_AMPLITUDE = 0.7
 
 
 def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 60.0, controls: int = 6,
-                  write_docs: bool = True) -> dict:
+                  write_docs: bool = True, floating: int = 0, out_of_library: bool = True) -> dict:
+    """`cases` concealed gantry cases, `controls` clean ones and (out_of_library) the two out-of-library
+    effects; then, opt-in, `floating` floating-base cases (`run_floating`, their own random stream, so the
+    gantry cases of a seed do not change with it) written to docs/results/mismatch_floating.{json,md}."""
     out = Path(out)
+    result = {}
+    if cases or controls or out_of_library:
+        result = _run_fixed(out, cases, seed, duration_s, controls, write_docs, out_of_library)
+    if floating:
+        result["floating"] = run_floating(out, floating, seed, duration_s, write_docs)
+    return result
+
+
+def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: int, docs: bool,
+               out_of_library: bool = True) -> dict:
     plant = Plant()
     fine = Plant(PlantConfig(physics_dt=plant.cfg.physics_dt / 2, decimation=2 * plant.cfg.decimation))
     robot = plant.robot
     rng = np.random.default_rng(seed)
-    kinds = [EFFECTS[i % len(EFFECTS)] for i in range(cases)] + ["none"] * controls + list(OUT_OF_LIBRARY)
+    kinds = ([EFFECTS[i % len(EFFECTS)] for i in range(cases)] + ["none"] * controls
+             + (list(OUT_OF_LIBRARY) if out_of_library else []))
     rows = []
     t_start = time.time()
     for i, kind in enumerate(kinds):
@@ -205,14 +219,15 @@ def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 
               f"err={row.get('param_rel_error')} impr={row['improvement']:.2f} {runtime:.1f}s", flush=True)
     eff = [r for r in rows if r["concealed"] in EFFECTS]
     errs = [r["param_rel_error"] for r in eff if r.get("param_rel_error") is not None]
+    mean = lambda xs: float(np.mean(xs)) if len(xs) else None  # noqa: E731
     summary = {
-        "effect_named": float(np.mean([r["effect_ok"] for r in eff])),
-        "joints_right": float(np.mean([r["joints_ok"] for r in eff])),
+        "effect_named": mean([r["effect_ok"] for r in eff]),
+        "joints_right": mean([r["joints_ok"] for r in eff]),
         "median_param_rel_error": float(np.median(errs)) if errs else None,
-        "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])),
-        "false_alarms": float(np.mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"])),
-        "out_of_library_unexplained": float(np.mean([r["verdict"] == "unexplained" for r in rows
-                                                     if r["concealed"] in OUT_OF_LIBRARY])),
+        "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
+        "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
+        "out_of_library_unexplained": mean([r["verdict"] == "unexplained" for r in rows
+                                            if r["concealed"] in OUT_OF_LIBRARY]),
         "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
         "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
     }
@@ -221,15 +236,15 @@ def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 
                       "joints": float(np.mean([r["joints_ok"] for r in eff if r["concealed"] == k]))}
                   for k in EFFECTS if any(r["concealed"] == k for r in eff)}
     command = (f"python -m omnixtreme.mismatch benchmark out={out} cases={cases} seed={seed} "
-               f"duration={duration_s:g} controls={controls}")
+               f"duration={duration_s:g} controls={controls}" + ("" if out_of_library else " out_of_library=false"))
     device = (f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores shared), classic MuJoCo, "
               "1 thread")
     result = {"command": command, "device": device, "recording_s": duration_s, "total_wall_s": time.time() - t_start,
               "summary": summary, "per_effect": per_effect, "cases": rows}
-    if not write_docs:
+    if not docs:
         print(json.dumps(summary, indent=2))
         return result
-    write_docs(result)
+    write_docs(result)  # (the flag was once named like this function and shadowed it: docs=true crashed here)
     print(json.dumps(summary, indent=2))
     return result
 
@@ -266,3 +281,143 @@ def write_docs(result: dict, docs: Path | None = None) -> None:
     if result.get("notes"):
         lines += ["", "## Notes (this run)", ""] + [f"- {n}" for n in result["notes"]]
     (docs / "mismatch.md").write_text("\n".join(lines) + "\n")
+
+
+# ---------------------------------------------------------------------------------------------- floating base
+FLOATING_EFFECTS = ("mass_offset", "ground_friction")
+FLOATING_KINDS = ("mass_offset", "ground_friction", "none")
+"""Floating cases cycle through these: a payload, a slippery floor, a clean control."""
+MIN_PELVIS_HEIGHT = 0.6
+"""A floating draw must leave the robot standing: pelvis never below this [m] (nominal stance ~0.75 m)."""
+
+
+def _draw_floating(rng, fp, kind):
+    """A concealed whole-body effect: a payload of 15-40 % of the torso's or pelvis' mass or 0.3-1 kg in a hand;
+    a floor friction coefficient 0.12-0.35 (the model's is 0.6: the feet slide under the legs' internal forces)."""
+    from omnixtreme.mismatch.floating import MASS_BODIES
+
+    if kind == "mass_offset":
+        body = str(rng.choice(MASS_BODIES))
+        mass = float(fp.nominal["body_mass"][fp.model.body(body).id])
+        delta = mass * rng.uniform(0.15, 0.4) if body in ("torso_link", "pelvis") else rng.uniform(0.3, 1.0)
+        return {"body": body, "delta_kg": float(delta)}
+    return {"mu": float(rng.uniform(0.12, 0.35))}
+
+
+def _floating_identifiable(plant, exc, effects, case_seed, noise) -> tuple[bool, float]:
+    """The robot stays standing, and the noise-free window replay against the nominal plant moves some joint by
+    at least MIN_TRACE encoder-noise stds. Returns (ok, largest trace / encoder noise)."""
+    from omnixtreme.mismatch.diagnose import DiagnoseConfig
+    from omnixtreme.mismatch.floating import FloatingReplayer, joints_only
+    from omnixtreme.mismatch.replay import ReplayConfig
+
+    rec = simulate_recording(plant, exc, effects, SensorNoise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0), seed=case_seed)
+    if rec.get("base_pos")[:, 2].min() < MIN_PELVIS_HEIGHT:
+        return False, 0.0
+    rp = FloatingReplayer(plant.floating_twin(), rec, ReplayConfig(DiagnoseConfig.floating_window_s))
+    trace = float(np.sqrt(np.mean(joints_only(rp.run()).res_q ** 2, (0, 1))).max() / noise.q_std)
+    return trace >= MIN_TRACE, trace
+
+
+def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs: bool = True) -> dict:
+    """Floating-base cases (robot standing on the floor, `FloatingExcitation`): concealed mass_offset and
+    ground_friction and clean controls, diagnosed blind; scored like the gantry cases (joints right = no
+    joints claimed and, for mass_offset, the right body)."""
+    from omnixtreme.mismatch.floating import FloatingExcitation
+
+    out = Path(out)
+    plant = Plant()
+    fp, robot = plant.floating_twin(), plant.robot
+    rng = np.random.default_rng([seed, 1])  # its own stream: the gantry cases of this seed stay as they are
+    rows, t_start = [], time.time()
+    for i in range(cases):
+        kind = FLOATING_KINDS[i % len(FLOATING_KINDS)]
+        r = lambda: rng.uniform(0.5, 2.0)  # noqa: E731
+        noise = SensorNoise(2e-4 * r(), 0.01 * r(), 2e-4 * r(), 1e-3 * r(), 0.01 * r(), 0.01 * r())
+        exc = FloatingExcitation(duration_s=duration_s)
+        case_seed = seed * 1000 + 500 + i
+        params, effects, redraws, trace = {}, [], 0, None
+        if kind != "none":
+            for redraws in range(MAX_REDRAWS):
+                params = _draw_floating(rng, fp, kind)
+                effects = [make_effect(kind, robot, **params)]
+                ok, trace = _floating_identifiable(plant, exc, effects, case_seed, noise)
+                if ok:
+                    break
+        rec = simulate_recording(plant, exc, effects, noise, seed=case_seed)
+        path = save_recording(rec, out / f"floating_{i:02d}.npz")
+        t0 = time.time()
+        diag = diagnose(plant, rec)  # blind: only the recording goes in
+        runtime = time.time() - t0
+        write_report(diag, rec, robot, out / f"floating_{i:02d}", plots=False)
+        rep = diag.report
+        top = rep["effects"][0] if rep["effects"] else None
+        row = {"case": i, "concealed": kind, "params": params, "noise": noise.__dict__, "verdict": rep["verdict"],
+               "named": top["effect"] if top else "none", "found_params": top["params"] if top else {},
+               "found_joints": top["joints"] if top else [], "ci": top["ci"] if top else {},
+               "all_effects": [(e["effect"], e["params"]) for e in rep["effects"]],
+               "improvement": rep["fit"]["improvement"], "runtime_s": runtime, "recording": str(path),
+               "redraws": redraws, "trace_over_noise": trace}
+        if kind in FLOATING_EFFECTS:
+            row["effect_ok"] = row["named"] == kind
+            row["joints_ok"] = row["effect_ok"] and not top["joints"] and (
+                kind != "mass_offset" or top["params"].get("body") == params["body"])
+            if row["joints_ok"]:
+                key = "delta_kg" if kind == "mass_offset" else "mu"
+                row["param_rel_error"] = float(abs(top["params"][key] - params[key]) / abs(params[key]))
+                row["truth_in_ci"] = bool(top["ci"][key][0] <= params[key] <= top["ci"][key][1])
+        rows.append(row)
+        (out / "floating_cases.json").write_text(json.dumps(rows, indent=1))
+        print(f"floating {i:02d} {kind:16s} {params} -> {row['named']} {row['found_params']} {row['verdict']} "
+              f"err={row.get('param_rel_error')} impr={row['improvement']:.2f} {runtime:.1f}s", flush=True)
+    eff = [r for r in rows if r["concealed"] in FLOATING_EFFECTS]
+    errs = [r["param_rel_error"] for r in eff if r.get("param_rel_error") is not None]
+    mean = lambda xs: float(np.mean(xs)) if len(xs) else None  # noqa: E731
+    summary = {
+        "effect_named": mean([r["effect_ok"] for r in eff]),
+        "joints_right": mean([r["joints_ok"] for r in eff]),
+        "median_param_rel_error": float(np.median(errs)) if errs else None,
+        "truth_in_95ci": mean([r["truth_in_ci"] for r in eff if "truth_in_ci" in r]),
+        "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
+        "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
+        "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
+        "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
+    }
+    command = (f"python -m omnixtreme.mismatch benchmark out={out} cases=0 controls=0 out_of_library=false "
+               f"floating={cases} seed={seed} duration={duration_s:g}")
+    result = {"command": command, "device": "CPU, 2 cores (shared), classic MuJoCo, 1 thread",
+              "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary, "cases": rows}
+    print(json.dumps(summary, indent=2))
+    if write_docs:
+        write_floating_docs(result)
+    return result
+
+
+FLOATING_GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_param_rel_error": "<= 0.2",
+                  "median_heldout_improvement": ">= 0.5", "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
+
+
+def write_floating_docs(result: dict, docs: Path | None = None) -> None:
+    """docs/results/mismatch_floating.json + .md from one floating benchmark result (only what it measured)."""
+    docs = docs or PROJECT_ROOT / "docs" / "results"
+    docs.mkdir(parents=True, exist_ok=True)
+    (docs / "mismatch_floating.json").write_text(json.dumps(result, indent=2))
+    fmt = lambda x: "" if x is None else f"{x:.3g}"  # noqa: E731
+    lines = ["# Mismatch benchmark, floating base\n", f"Command: `{result['command']}`  ",
+             f"Device: {result['device']}; {result['recording_s']:g}-s recordings of the G1 standing on the floor "
+             f"(balance loop + multisine, `FloatingExcitation`); total wall {result['total_wall_s']:.0f} s.  ",
+             "Identifiability rule: a concealed draw must leave the robot standing (pelvis never below "
+             f"{MIN_PELVIS_HEIGHT} m) and move some joint's noise-free 0.4-s window replay against the nominal plant "
+             f"by at least {MIN_TRACE:g} encoder-noise stds; otherwise it is drawn again (`redraws`). Joints right = "
+             "no joints claimed (whole-body effect) and, for mass_offset, the right body.\n",
+             "| metric | value | goal |", "|---|---|---|"]
+    lines += [f"| {k} | {fmt(v)} | {FLOATING_GOALS.get(k, '')} |" for k, v in result["summary"].items()]
+    lines += ["", "| case | concealed | truth | named | estimate | 95 % interval | verdict | rel. error | held-out gain "
+              "| runtime s | redraws |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["cases"]:
+        truth = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["params"].items())
+        est = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["found_params"].items())
+        ci = ", ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in r["ci"].values())
+        lines.append(f"| {r['case']} | {r['concealed']} | {truth} | {r['named']} | {est} | {ci} | {r['verdict']} "
+                     f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")
+    (docs / "mismatch_floating.md").write_text("\n".join(lines) + "\n")

@@ -60,6 +60,9 @@ class DiagnoseConfig:
     identified twin's floor (and above it by min_excess_rad) ..."""
     unexplained_chi2: float = 1.5
     """... and its torque-space chi-square per tick against the identified plant above this (1 = noise)."""
+    floating_window_s: float = 0.4
+    """Multiple-shooting window of floating-base recordings [s]: open loop, a standing humanoid topples with a
+    time constant of ~0.25 s, so longer windows measure how start-state noise grows, not the model."""
 
 
 @dataclass
@@ -186,10 +189,14 @@ def _still_unexplained(plant, rec, replayer, effects, noise, nominal, cfg):
 
 
 def diagnose(plant: Plant, rec: Recording, cfg: DiagnoseConfig | None = None) -> Diagnosis:
-    """Run the whole pipeline on one recording (fixed-base); returns the report dict and the fitted effects."""
+    """Run the whole pipeline on one recording; returns the report dict and the fitted effects. Fixed-base
+    (gantry) recordings get the per-joint library; floating-base ones the whole-body effects
+    (`floating_diagnose.py`)."""
     cfg = cfg or DiagnoseConfig()
-    if not rec.fixed_base:
-        raise ValueError(f"{rec.source}: floating-base diagnosis is not implemented yet (needs base replay)")
+    if not rec.fixed_base:  # robot on the floor: whole-body effects (floating_diagnose.py)
+        from omnixtreme.mismatch.floating_diagnose import diagnose_floating
+
+        return diagnose_floating(plant, rec, cfg)
     names = rec.joint_names
     replayer = Replayer(plant, rec, ReplayConfig(cfg.window_s))
     nwin = len(replayer.starts)

@@ -57,7 +57,7 @@ class Plant:
     def __init__(self, cfg: PlantConfig | None = None):
         self.cfg = cfg or PlantConfig()
         self.robot: RobotConfig = load_robot(self.cfg.robot)
-        self.model = self._compile_fixed_base()
+        self.model = self._compile()
         self._torch_actuator = None
         if self.cfg.actuator != "ideal_pd":
             from omnixtreme.actuators import make_actuator
@@ -76,6 +76,17 @@ class Plant:
     @property
     def control_dt(self) -> float:
         return self.cfg.physics_dt * self.cfg.decimation
+
+    def _compile(self) -> mujoco.MjModel:
+        return self._compile_fixed_base()
+
+    def floating_twin(self) -> "Plant":
+        """The same plant standing on the floor (free joint kept): `floating.FloatingPlant`, built once."""
+        if getattr(self, "_floating", None) is None:
+            from omnixtreme.mismatch.floating import FloatingPlant
+
+            self._floating = self if getattr(self, "floating", False) else FloatingPlant(self.cfg)
+        return self._floating
 
     def _compile_fixed_base(self) -> mujoco.MjModel:
         spec = mujoco.MjSpec.from_file(str(self.robot.mjcf))

@@ -25,6 +25,8 @@ OPTIONAL_WIDTH = {
     "imu_quat": 4, "imu_gyro": 3, "imu_acc": 3,
     "base_pos": 3, "base_quat": 4, "base_linvel": 3, "base_angvel": 3,
 }
+QUAT_TOL = 1e-3
+"""A quaternion whose norm differs from 1 by more than this is rejected (not silently renormalised)."""
 REQUIRED = ("t", "joint_names", "q", "qd", "q_target", "kp", "kd", "fixed_base")
 
 
@@ -125,6 +127,14 @@ def validate(rec: Recording, expected_joints: tuple[str, ...] | None = None) -> 
     if not rec.fixed_base and not {"base_pos", "base_quat"} <= set(rec.optional):
         # Not an error for diagnosis by fingerprints, but replay needs the base pose; say so up front.
         _fail(src, "floating-base recording (fixed_base=False) needs 'base_pos' and 'base_quat' for replay")
+    for name in ("base_quat", "imu_quat"):
+        if name in rec.optional:
+            norm = np.linalg.norm(rec.optional[name], axis=1)
+            bad = np.abs(norm - 1.0) > QUAT_TOL
+            if bad.any():
+                tick = int(np.argmax(bad))
+                _fail(src, f"'{name}' is not a unit quaternion (w, x, y, z) at tick {tick} (norm {norm[tick]:.6g}; "
+                           f"{int(bad.sum())} ticks off by more than {QUAT_TOL:g}); normalise it")
     rec.t = t
     rec.joint_names = tuple(str(n) for n in rec.joint_names)
     return rec

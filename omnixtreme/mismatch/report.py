@@ -89,16 +89,18 @@ def _plots(diag: Diagnosis, rec, out: Path) -> list[str]:
     names.append("residual_by_joint.png")
     plt.close(fig)
 
-    panels = [(e, p) for e in diag.report["effects"] for p in e["params"]]
+    # (a whole-body effect has scalar parameters, no joints, and a body name that is not a number)
+    panels = [(e, p) for e in diag.report["effects"] for p in e["params"] if p in e["ci"]]
     if panels:
         fig, axes = plt.subplots(len(panels), 1, figsize=(8, 1.8 + 0.35 * max(len(e["joints"]) for e, _ in panels)
                                                           * len(panels)), squeeze=False)
         for ax, (e, p) in zip(axes[:, 0], panels):
-            val = np.asarray(e["params"][p], dtype=float)
+            val = np.atleast_1d(np.asarray(e["params"][p], dtype=float))
             ci = np.asarray(e["ci"][p], dtype=float).reshape(-1, 2)
             y = np.arange(len(val))
             ax.errorbar(val, y, xerr=[val - ci[:, 0], ci[:, 1] - val], fmt="o", capsize=3)
-            ax.set_yticks(y, [j.replace("_joint", "") for j in e["joints"]], fontsize=7)
+            labels = [j.replace("_joint", "") for j in e["joints"]] or [str(e["params"].get("body", "whole body"))]
+            ax.set_yticks(y, labels, fontsize=7)
             ax.set_xlabel(f"{e['effect']}.{p}  (estimate, 95% interval)", fontsize=8)
             ax.set_ylim(-0.7, len(val) - 0.3)
         fig.tight_layout()
@@ -152,7 +154,7 @@ def _candidates_table(diag: Diagnosis) -> str:
         return ""
     rows = "".join(f"<tr><td>{html.escape(c['joint'])}</td><td>{html.escape(c['effect'])}</td>"
                    f"<td>{c['delta_bic']:.1f}</td><td>{c['heldout_gain']:.0%}</td>"
-                   f"<td>{html.escape(json.dumps({k: round(v, 5) for k, v in c['params'].items()}))}</td>"
+                   f"<td>{html.escape(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in c['params'].items()}))}</td>"
                    f"<td>{'yes' if c['chosen'] else ''}</td></tr>"
                    for c in sorted(diag.candidates, key=lambda c: (c["joint"], c["delta_bic"])))
     return ("<h2>Hypotheses fitted exactly (per joint: torque-space &Delta;BIC against the nominal on training "

@@ -70,18 +70,31 @@ class SensorNoise:
     """Encoder noise [rad]."""
     qd_std: float = 0.01
     """Velocity estimate noise [rad/s]."""
+    base_pos_std: float = 2e-4
+    """Floating base only: motion-capture position noise [m]."""
+    base_rot_std: float = 1e-3
+    """Floating base only: motion-capture orientation noise [rad] (a random small rotation per tick)."""
+    base_linvel_std: float = 0.01
+    """Floating base only: base linear velocity noise [m/s] (world frame)."""
+    base_angvel_std: float = 0.01
+    """Floating base only: base angular velocity noise [rad/s] (body frame, as a gyro)."""
 
 
 def simulate_recording(plant: Plant, excitation: Excitation | tuple, effects: list[Effect] = (),
                        noise: SensorNoise | None = None, seed: int = 0, kp: np.ndarray | None = None,
                        kd: np.ndarray | None = None, tau_ff: np.ndarray | None = None,
                        q_start: np.ndarray | None = None) -> Recording:
-    """Run the plant (with the concealed effects) under the excitation; return a v1 fixed-base recording.
+    """Run the plant (with the concealed effects) under the excitation; return a v1 fixed-base recording
+    (a `floating.FloatingExcitation` gives a floating-base one: the robot standing on the floor).
 
     `excitation` is an `Excitation` (its gain schedule gives kp, kd) or an explicit (t, q_target) pair;
     `kp`, `kd` ((T, J), default: the excitation's or the robot's nominal gains), `tau_ff` and `q_start`
     (default: the first target, at rest) let a recording's own inputs be replayed (the diagnoser's twins).
     """
+    from omnixtreme.mismatch.floating import FloatingExcitation, simulate_floating
+
+    if isinstance(excitation, FloatingExcitation):  # the robot standing on the floor
+        return simulate_floating(plant, excitation, effects, noise, seed)
     rng = np.random.default_rng(seed)
     noise = noise or SensorNoise()
     t, q_target = excitation.targets(plant, rng) if isinstance(excitation, Excitation) else excitation

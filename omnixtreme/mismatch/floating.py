@@ -1,0 +1,367 @@
+"""Floating base: the robot standing on the floor. Recordings (`FloatingExcitation` + `simulate_floating`),
+full-state multiple-shooting replay (`FloatingReplayer`) and the noise model of base + joint sensors.
+
+Excitation: the robot stands on the floor under the nominal PD law; a balance loop closed at the control
+rate (ankle strategy: ankle pitch / roll targets move with the centre of mass over the feet, as any standing
+policy must do, since joint PD alone lets a G1 topple) plus a small multisine on every joint (legs at half the
+amplitude). The recorded targets are what was sent, balance included, so a replay needs no controller. Only
+whole-body effects are fitted on such data (`floating_diagnose.py`): a payload (`mass_offset`) loads the legs
+and the waist, a slippery floor (`ground_friction`) lets the feet slide under the internal forces the legs
+exert on each other.
+
+State conventions (those of the MuJoCo free joint and of the deploy recorder): base_pos world [m], base_quat
+wxyz world orientation, base_linvel world frame [m/s], base_angvel body frame [rad/s].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from omnixtreme.mismatch.effects import Effect
+from omnixtreme.mismatch.plant import Plant, PlantConfig
+from omnixtreme.mismatch.recording import Recording, RecordingError
+from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult, effect_delay, sensor_offset, window_starts
+
+BASE_KEYS = ("base_pos", "base_quat", "base_linvel", "base_angvel")
+BASE_DOFS = ("base_x", "base_y", "base_z", "base_rot_x", "base_rot_y", "base_rot_z")
+"""Names of the six base coordinates in per-DOF arrays (position [m], rotation vector [rad])."""
+MASS_BODIES = ("torso_link", "pelvis", "left_wrist_yaw_link", "right_wrist_yaw_link")
+"""Bodies a `mass_offset` is searched on (a payload on the torso or the pelvis, an object in a hand)."""
+NOISE_GROUPS = ("q", "qd", "base_pos", "base_rot", "base_linvel", "base_angvel")
+UNIT_NOISE = {"q": 2e-4, "qd": 1e-2, "base_pos": 2e-4, "base_rot": 1e-3, "base_linvel": 1e-2, "base_angvel": 1e-2}
+"""Noise levels of the perturbed twins [rad, rad/s, m, rad, m/s, rad/s]; statistics are linear in the variances."""
+
+
+# ---------------------------------------------------------------- quaternions (wxyz, batched over leading axes)
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def quat_conj(a: np.ndarray) -> np.ndarray:
+    return a * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector [rad] of unit quaternions (shortest rotation)."""
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2 * np.arctan2(s, q[..., :1])
+    return np.where(s > 1e-12, v * angle / np.maximum(s, 1e-300), 2 * v)
+
+
+def quat_exp(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion of a rotation vector [rad]."""
+    a = np.linalg.norm(r, axis=-1, keepdims=True)
+    axis = r / np.maximum(a, 1e-300)
+    return np.concatenate([np.cos(a / 2), np.where(a > 1e-12, axis * np.sin(a / 2), r / 2)], -1)
+
+
+class FloatingPlant(Plant):
+    """The nominal plant on the floor: the scene's free joint and floor kept (same robot, actuator, step)."""
+
+    floating = True
+
+    def __init__(self, cfg: PlantConfig | None = None):
+        super().__init__(cfg)
+        m = self.model
+        root = m.body(self.robot.root_body)
+        jnt = int(root.jntadr[0])
+        if m.jnt_type[jnt] != mujoco.mjtJoint.mjJNT_FREE:
+            raise ValueError(f"{self.robot.mjcf}: root body '{self.robot.root_body}' has no free joint")
+        self.base_qpos, self.base_dof = int(m.jnt_qposadr[jnt]), int(m.jnt_dofadr[jnt])
+        self.root_id = int(root.id)
+        feet = {m.body(b).id for b in self.robot.foot_bodies}
+        self.foot_geoms = np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] in feet
+                                    and (m.geom_contype[g] or m.geom_conaffinity[g])])
+        # the feet have contact priority: their friction is the floor contact's friction
+        self.nominal_mu = float(m.geom_friction[self.foot_geoms, 0].max())
+        self.vel_cols = np.concatenate([self.base_dof + np.arange(6), self.dof_ids])
+        """qvel columns of the 35 floating DOFs, in report order: base linear (world), angular (body), joints."""
+        self._floating = self
+
+    def _compile(self) -> mujoco.MjModel:
+        spec = mujoco.MjSpec.from_file(str(self.robot.mjcf))
+        for name, arm in zip(self.robot.joint_names, self.robot.armature):
+            spec.joint(name).armature = float(arm)
+        spec.option.timestep = self.cfg.physics_dt
+        return spec.compile()
+
+    def dof_names(self) -> tuple[str, ...]:
+        return BASE_DOFS + tuple(self.robot.joint_names)
+
+    def simulate_full(self, data: mujoco.MjData, qpos0, qvel0, targets, kp, kd, tau_ff, effects, record_every: int,
+                      start_tick: int | None = None):
+        """Reset to the full state (qpos0 (nq,), qvel0 (nv,)) and step through `targets` (S, J); returns
+        qpos (S/record_every, nq), qvel (S/record_every, nv) at tick ends."""
+        S, J = targets.shape
+        mujoco.mj_resetData(self.model, data)
+        data.qpos[:] = qpos0
+        data.qvel[:] = qvel0
+        state: dict = {}
+        for e in effects:
+            e.reset_state(data.qpos[self.qpos_ids].copy(), state)
+            if start_tick is not None and hasattr(e, "warm_start"):
+                e.warm_start(state, start_tick)
+        n_out = S // record_every
+        qpos_out, qvel_out = np.empty((n_out, self.model.nq)), np.empty((n_out, self.model.nv))
+        qi, di = self.qpos_ids, self.dof_ids
+        for s in range(S):
+            k = s // record_every
+            data.ctrl[:] = self.actuator_torque(data.qpos[qi], data.qvel[di], targets[s], kp[k], kd[k], tau_ff[k],
+                                                effects, state)
+            mujoco.mj_step(self.model, data)
+            if (s + 1) % record_every == 0:
+                qpos_out[k], qvel_out[k] = data.qpos, data.qvel
+        return qpos_out, qvel_out
+
+
+@dataclass
+class FloatingExcitation:
+    """Standing on the floor: balance loop + small per-joint multisine (random phases) around the default pose."""
+
+    duration_s: float = 20.0
+    """Recording length [s]."""
+    amplitude: float = 0.12
+    """Peak target excursion per joint [rad] (legs: leg_scale times this), before clipping to the range."""
+    leg_scale: float = 0.5
+    f_min_hz: float = 0.2
+    f_max_hz: float = 2.0
+    num_sines: int = 6
+    range_margin: float = 0.1
+    settle_s: float = 1.5
+    """The robot is set on the floor and settles this long under the balance loop before recording starts."""
+    com_gain: float = 10.0
+    """Ankle target offset per metre of centre-of-mass offset over the feet [rad/m] (ankle strategy)."""
+    com_damping: float = 1.5
+    """Ankle target offset per m/s of centre-of-mass velocity [rad s/m]."""
+
+    def wave(self, plant: Plant, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(t (T,), target offsets (T, J)) at the control rate."""
+        robot, dt = plant.robot, plant.control_dt
+        t = np.arange(int(round(self.duration_s / dt))) * dt
+        J = robot.num_joints
+        freqs = np.exp(rng.uniform(np.log(self.f_min_hz), np.log(self.f_max_hz), (J, self.num_sines)))
+        phases = rng.uniform(0, 2 * np.pi, (J, self.num_sines))
+        wave = np.sin(2 * np.pi * freqs[None] * t[:, None, None] + phases[None]).sum(-1) / np.sqrt(self.num_sines)
+        legs = np.array([any(k in n for k in ("hip", "knee", "ankle")) for n in robot.joint_names])
+        scale = np.where(legs, self.leg_scale, 1.0) * self.amplitude / 2.0
+        return t, np.clip(t / 1.0, 0, 1)[:, None] * wave * scale[None]
+
+
+class _Balance:
+    """Ankle strategy at the control rate: ankle pitch/roll targets follow the CoM offset over the feet."""
+
+    def __init__(self, plant: FloatingPlant, exc: FloatingExcitation):
+        names = plant.robot.joint_names
+        self.pitch = [names.index(f"{s}_ankle_pitch_joint") for s in ("left", "right")]
+        self.roll = [names.index(f"{s}_ankle_roll_joint") for s in ("left", "right")]
+        self.plant, self.exc, self.prev = plant, exc, None
+
+    def offsets(self, data: mujoco.MjData) -> np.ndarray:
+        p = self.plant
+        com = data.subtree_com[p.root_id].copy()
+        support = data.geom_xpos[p.foot_geoms].mean(0)
+        vel = np.zeros(3) if self.prev is None else (com - self.prev) / p.control_dt
+        self.prev = com
+        e = com - support
+        out = np.zeros(p.robot.num_joints)
+        out[self.pitch] = self.exc.com_gain * e[0] + self.exc.com_damping * vel[0]
+        out[self.roll] = -(self.exc.com_gain * e[1] + self.exc.com_damping * vel[1])
+        return out
+
+
+def _delayed(plant: Plant, t, q_target, k: int, delay: np.ndarray) -> np.ndarray:
+    """Substep targets (d, J) of tick k under per-joint delays, from the targets sent so far (same formula as
+    the offline `Plant.substep_targets`, so a replay of the recorded targets sees the same signal)."""
+    d = plant.cfg.decimation
+    back = int(np.ceil(delay.max() / plant.control_dt)) + 2
+    lo = max(0, k - back)
+    return plant.substep_targets(t[lo:k + 1], q_target[lo:k + 1], delay)[-d:]
+
+
+def simulate_floating(plant: Plant, exc: FloatingExcitation, effects: list[Effect] = (), noise=None,
+                      seed: int = 0) -> Recording:
+    """The robot standing on the floor under the excitation (with the concealed effects): a v1 floating-base
+    recording with joint and base (motion capture) signals plus their noise."""
+    from omnixtreme.mismatch.simulate import SensorNoise
+
+    fp = plant.floating_twin()
+    noise = noise or SensorNoise()
+    rng = np.random.default_rng(seed)
+    t, wave = exc.wave(fp, rng)
+    T, J = wave.shape
+    d, m, robot = fp.cfg.decimation, fp.model, fp.robot
+    effects = [e for e in effects if not e.is_null()]
+    fp.apply_model_edits(effects)
+    data = mujoco.MjData(m)
+    jr = m.jnt_range[[m.joint(n).id for n in robot.joint_names]]
+    lo, hi = jr[:, 0] + exc.range_margin, jr[:, 1] - exc.range_margin
+    kp = np.broadcast_to(robot.kp, (T, J)).astype(np.float64)
+    kd = np.broadcast_to(robot.kd, (T, J)).astype(np.float64)
+    zeros = np.zeros(J)
+    # set the robot on the floor in the default pose, feet just touching
+    data.qpos[fp.base_qpos + 3] = 1.0
+    data.qpos[fp.qpos_ids] = robot.q0
+    data.qpos[fp.base_qpos + 2] = 1.0
+    mujoco.mj_forward(m, data)
+    lowest = float(np.min(data.geom_xpos[fp.foot_geoms, 2] - m.geom_size[fp.foot_geoms, 0]))
+    data.qpos[fp.base_qpos + 2] -= lowest - 5e-4
+    mujoco.mj_forward(m, data)
+    state: dict = {}
+    for e in effects:
+        e.reset_state(data.qpos[fp.qpos_ids].copy(), state)
+    balance = _Balance(fp, exc)
+
+    def tick(target_rows):
+        for s in range(d):
+            data.ctrl[:] = fp.actuator_torque(data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids], target_rows[s], robot.kp,
+                                              robot.kd, zeros, effects, state)
+            mujoco.mj_step(m, data)
+
+    for _ in range(int(round(exc.settle_s / fp.control_dt))):
+        tick(np.repeat(np.clip(robot.q0 + balance.offsets(data), lo, hi)[None], d, 0))
+    delay = effect_delay(effects, J)
+    qpos, qvel, q_target = np.empty((T, m.nq)), np.empty((T, m.nv)), np.empty((T, J))
+    for k in range(T):
+        qpos[k], qvel[k] = data.qpos, data.qvel
+        q_target[k] = np.clip(robot.q0 + wave[k] + balance.offsets(data), lo, hi)
+        tick(_delayed(fp, t, q_target, k, delay) if np.any(delay) else np.repeat(q_target[k][None], d, 0))
+    fp.apply_model_edits([])
+    b, qi, di = fp.base_qpos, fp.qpos_ids, fp.dof_ids
+    quat = qpos[:, b + 3:b + 7]
+    rot_noise = quat_exp(rng.normal(0, noise.base_rot_std, (T, 3)))
+    quat_meas = quat_mul(quat, rot_noise)
+    quat_meas /= np.linalg.norm(quat_meas, axis=1, keepdims=True)
+    optional = {
+        "base_pos": qpos[:, b:b + 3] + rng.normal(0, noise.base_pos_std, (T, 3)),
+        "base_quat": quat_meas,
+        "base_linvel": qvel[:, fp.base_dof:fp.base_dof + 3] + rng.normal(0, noise.base_linvel_std, (T, 3)),
+        "base_angvel": qvel[:, fp.base_dof + 3:fp.base_dof + 6] + rng.normal(0, noise.base_angvel_std, (T, 3)),
+    }
+    q_meas = qpos[:, qi] + sensor_offset(effects, J) + rng.normal(0, noise.q_std, (T, J))
+    qd_meas = qvel[:, di] + rng.normal(0, noise.qd_std, (T, J))
+    return Recording(t=t, joint_names=robot.joint_names, q=q_meas, qd=qd_meas, q_target=q_target, kp=kp, kd=kd,
+                     fixed_base=False, optional=optional, source="<simulated>")
+
+
+def check_floating(rec: Recording) -> None:
+    """What floating-base replay needs beyond format v1's load-time checks (one error naming the file)."""
+    missing = [k for k in BASE_KEYS if rec.get(k) is None]
+    if missing:
+        raise RecordingError(f"{rec.source}: floating-base diagnosis replays the base and needs {list(BASE_KEYS)}; "
+                             f"missing {missing}")
+
+
+class FloatingReplayer:
+    """Multiple-shooting replay of a floating-base recording: the full state (base pose and twist, joints) is
+    reset to the measured one at every window start. Results are ReplayResults over the 35 floating DOFs:
+    q = (base position [m], base rotation vector relative to the window's measured start orientation [rad],
+    joint positions), qd = (base linear velocity (world), angular velocity (body), joint velocities)."""
+
+    def __init__(self, plant: FloatingPlant, rec: Recording, cfg: ReplayConfig | None = None):
+        check_floating(rec)
+        self.plant, self.rec, self.cfg = plant, rec, cfg or ReplayConfig()
+        self.W = max(1, int(round(self.cfg.window_s / rec.control_dt)))
+        self.starts = window_starts(rec, self.W)
+        if len(self.starts) == 0:
+            raise ValueError(f"{rec.source}: recording shorter than one replay window ({self.cfg.window_s} s)")
+        m, T = plant.model, rec.num_ticks
+        self.tau_ff = rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q)
+        quat = rec.get("base_quat") / np.linalg.norm(rec.get("base_quat"), axis=1, keepdims=True)
+        qpos = np.zeros((T, m.nq))
+        qvel = np.zeros((T, m.nv))
+        b, bd = plant.base_qpos, plant.base_dof
+        qpos[:, b:b + 3], qpos[:, b + 3:b + 7], qpos[:, plant.qpos_ids] = rec.get("base_pos"), quat, rec.q
+        qvel[:, bd:bd + 3], qvel[:, bd + 3:bd + 6], qvel[:, plant.dof_ids] = (rec.get("base_linvel"),
+                                                                             rec.get("base_angvel"), rec.qd)
+        self.qpos, self.qvel = qpos, qvel
+        self._data = mujoco.MjData(m)
+        idx = self.starts[:, None] + np.arange(1, self.W + 1)[None]
+        self.idx = idx
+        self.ref_quat = quat[self.starts]
+        self.q_meas = self.pose(qpos[idx], self.ref_quat)
+        self.qd_meas = qvel[idx][..., plant.vel_cols]
+
+    def pose(self, qpos: np.ndarray, ref_quat: np.ndarray) -> np.ndarray:
+        """(nw, W, nq) -> (nw, W, 35) pose coordinates against each window's reference orientation."""
+        p, b = self.plant, self.plant.base_qpos
+        rot = quat_log(quat_mul(quat_conj(ref_quat)[:, None], qpos[..., b + 3:b + 7]))
+        return np.concatenate([qpos[..., b:b + 3], rot, qpos[..., p.qpos_ids]], -1)
+
+    def start_states(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        k0 = self.starts[windows]
+        return self.qpos[k0].copy(), self.qvel[k0].copy()
+
+    def predict(self, effects=(), windows: np.ndarray | None = None, start=None) -> tuple[np.ndarray, np.ndarray]:
+        """Raw predictions (nw, W, nq), (nw, W, nv) from the measured window starts (or `start` = (qpos0, qvel0),
+        (nw, nq), (nw, nv): a perturbed twin)."""
+        effects = [e for e in effects if not e.is_null()]
+        windows = np.arange(len(self.starts)) if windows is None else np.asarray(windows)
+        plant, rec, J, d = self.plant, self.rec, self.rec.q.shape[1], self.plant.cfg.decimation
+        plant.apply_model_edits(effects)
+        targets = plant.substep_targets(rec.t, rec.q_target, effect_delay(effects, J))
+        offset = sensor_offset(effects, J)
+        for e in effects:
+            if hasattr(e, "prepare"):
+                e.prepare(rec.q - offset)
+        qpos0, qvel0 = self.start_states(windows) if start is None else start
+        qpos0 = qpos0.copy()
+        qpos0[:, plant.qpos_ids] -= offset
+        out_p, out_v = np.empty((len(windows), self.W, plant.model.nq)), np.empty((len(windows), self.W, plant.model.nv))
+        for i, w in enumerate(windows):
+            k0 = self.starts[w]
+            sl = slice(k0, k0 + self.W)
+            out_p[i], out_v[i] = plant.simulate_full(self._data, qpos0[i], qvel0[i], targets[k0 * d:(k0 + self.W) * d],
+                                                     rec.kp[sl], rec.kd[sl], self.tau_ff[sl], effects, d, start_tick=k0)
+        out_p[..., plant.qpos_ids] += offset
+        plant.apply_model_edits([])
+        return out_p, out_v
+
+    def run(self, effects=(), windows: np.ndarray | None = None, start=None) -> ReplayResult:
+        windows = np.arange(len(self.starts)) if windows is None else np.asarray(windows)
+        qp, qv = self.predict(effects, windows, start)
+        return ReplayResult(self.pose(qp, self.ref_quat[windows]), qv[..., self.plant.vel_cols],
+                            self.q_meas[windows], self.qd_meas[windows])
+
+
+def joints_only(res: ReplayResult) -> ReplayResult:
+    """The joint columns of a floating ReplayResult (what the report's per-joint figures use)."""
+    return ReplayResult(res.q_pred[..., 6:], res.qd_pred[..., 6:], res.q_meas[..., 6:], res.qd_meas[..., 6:])
+
+
+def perturb(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndarray, group: str, z: np.ndarray) -> None:
+    """Add sensor noise `z` of one group to full states in place ((n, 29) for q / qd, (n, 3) for the base
+    groups; a rotation vector for base_rot): a twin's measured states."""
+    b, bd = plant.base_qpos, plant.base_dof
+    if group == "q":
+        qpos[:, plant.qpos_ids] += z
+    elif group == "qd":
+        qvel[:, plant.dof_ids] += z
+    elif group == "base_pos":
+        qpos[:, b:b + 3] += z
+    elif group == "base_rot":
+        qpos[:, b + 3:b + 7] = quat_mul(qpos[:, b + 3:b + 7], quat_exp(z))
+    elif group == "base_linvel":
+        qvel[:, bd:bd + 3] += z
+    elif group == "base_angvel":
+        qvel[:, bd + 3:bd + 6] += z
+    else:
+        raise ValueError(f"unknown noise group '{group}' (groups: {NOISE_GROUPS})")
+
+
+def group_width(group: str, J: int) -> int:
+    return J if group in ("q", "qd") else 3
+
+
+def group_columns(group: str, J: int) -> tuple[str, np.ndarray]:
+    """Which per-DOF statistic ('q' pose or 'qd' velocity) and columns a group's measurement noise sits on."""
+    return {"q": ("q", 6 + np.arange(J)), "qd": ("qd", 6 + np.arange(J)), "base_pos": ("q", np.arange(3)),
+            "base_rot": ("q", np.arange(3, 6)), "base_linvel": ("qd", np.arange(3)),
+            "base_angvel": ("qd", np.arange(3, 6))}[group]

@@ -1,0 +1,390 @@
+"""Floating-base diagnosis: whole-body effects (`mass_offset` {body, delta_kg}, `ground_friction` {mu}) from a
+recording of the robot on the floor; the same selection, intervals and verdict logic as the gantry path.
+
+1. Multiple-shooting replay with the full state (base pose and twist + joints) reset at every window start.
+   The windows are short (0.4 s): open loop, a standing humanoid topples with a time constant of ~0.25 s,
+   so a 1-s window is dominated by how sensor noise at its start grows.
+2. One-tick residual with the base state: reset to the measured state at tick k, predict tick k+1; the
+   velocity residual over all 35 DOFs (base linear / angular, joints). Its noise model comes from twins of
+   the recording: each sensor group (joint q, qd; base position, orientation, linear and angular velocity)
+   perturbed at a unit level in antithetic pairs gives that group's one-tick mean squares, and the six
+   variances are fitted robustly to the data's (mismatched DOFs only add). Foot contacts make the reset
+   nonlinear in the start-state noise: a noisy start biases the one-tick prediction (a foot set 0.2 mm
+   too deep pushes back hard), so the bias of a reset at the calibrated noise (antithetic pair: the linear
+   part cancels) is added back to the residual. The residual is divided by its per-DOF noise std.
+3. Fits: `mass_offset` on every candidate body (a +1 kg probe gives the linear signature; the two best bodies
+   are refined by scipy `least_squares` with exact one-tick replays, training ticks), `ground_friction` on a
+   grid of mu refined by scipy `minimize_scalar` (bounded) on the training windows' replay (sliding is a
+   sequence a single tick sees only in part). A fit is claimed if the whole-body BIC of the training windows'
+   replay needs it and it improves the held-out windows (a mass offset must also lower the one-tick BIC); the
+   best such is claimed, then the other family is tried on top of it.
+4. 95 % intervals: Gauss-Newton sandwich of the held-out residual (one-tick; replay windows for ground
+   friction) clustered by window; a claim whose
+   interval holds the null value (0 kg, the model's mu) is dropped.
+5. Verdict "unexplained" where a DOF's replay residual after the identified model is still significant both
+   against the identified twin's floor and in the one-tick residual against the sensor noise.
+
+Per-joint (actuator) effects are diagnosed from gantry recordings; on floating-base data they end up
+"unexplained", never named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares, minimize_scalar
+from scipy.stats import t as student_t
+
+from omnixtreme.mismatch.baseline import classic_fingerprints, localize
+from omnixtreme.mismatch.effects import make_effect
+from omnixtreme.mismatch.fit import joint_costs, n_eff
+from omnixtreme.mismatch.floating import (MASS_BODIES, NOISE_GROUPS, UNIT_NOISE, FloatingPlant, FloatingReplayer,
+                                          check_floating, group_width, joints_only, perturb)
+from omnixtreme.mismatch.recording import Recording
+from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult
+
+MU_GRID = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.8, 1.0)
+"""Floor friction coefficients screened before the bounded refinement."""
+MU_BOUNDS = (0.03, 1.5)
+FAMILIES = ("mass_offset", "ground_friction")
+
+
+@dataclass
+class WholeBodyClaim:
+    """One whole-body effect: its scalar parameter (delta_kg on `body`, or mu) and 95 % interval."""
+
+    effect: str
+    value: float
+    body: str | None = None
+    ci: tuple[float, float] | None = None
+    tick_dbic: float = 0.0
+
+    @property
+    def param(self) -> str:
+        return "delta_kg" if self.effect == "mass_offset" else "mu"
+
+    def make(self, robot, value: float | None = None):
+        v = self.value if value is None else float(value)
+        if self.effect == "mass_offset":
+            return make_effect("mass_offset", robot, body=self.body, delta_kg=v)
+        return make_effect("ground_friction", robot, mu=v)
+
+    def bounds(self, plant: FloatingPlant) -> tuple[float, float]:
+        if self.effect == "mass_offset":
+            m = float(plant.nominal["body_mass"][plant.model.body(self.body).id])
+            return -0.5 * m, max(3.0 * m, 2.0)
+        return MU_BOUNDS
+
+    def null(self, plant: FloatingPlant) -> float:
+        return 0.0 if self.effect == "mass_offset" else plant.nominal_mu
+
+    def params(self) -> dict:
+        return {"body": self.body, "delta_kg": self.value} if self.effect == "mass_offset" else {"mu": self.value}
+
+
+def _robust_variances(obs: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """obs[m, d] ~ sum_k coef[m, k, d] var_k (mean squares per statistic m and DOF d; twins are exact, so
+    no base term). Soft-L1 on log ratios, repeated without DOFs far above the rest (a mismatch only adds)."""
+    keep = np.ones(obs.shape[1], dtype=bool)
+    x = np.zeros(coef.shape[1])  # log(var / unit var)
+    model = lambda z: np.einsum("mkd,k->md", coef, np.exp(z))  # noqa: E731
+    for _ in range(3):
+        fun = lambda z: (np.log(np.maximum(model(z), 1e-30)) - np.log(np.maximum(obs, 1e-30)))[:, keep].ravel()  # noqa: E731
+        x = least_squares(fun, x, loss="soft_l1", f_scale=0.1).x
+        dev = (np.log(np.maximum(obs, 1e-30)) - np.log(np.maximum(model(x), 1e-30))).max(0)
+        med = np.median(dev[keep])
+        keep = dev < med + 3 * (np.median(np.abs(dev[keep] - med)) + 0.02)
+    return np.exp(x)
+
+
+class OneTick:
+    """One-tick predictions of a floating recording with its noise model (see the module docstring)."""
+
+    def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0):
+        self.plant, self.rec = plant, rec
+        self.rp = FloatingReplayer(plant, rec, ReplayConfig(rec.control_dt))
+        n = len(self.rp.starts)
+        self.n = n
+        self.ticks = np.arange(n)
+        self.v_meas, p_meas = self.rp.qd_meas[:, 0], self.rp.q_meas[:, 0]
+        p0, v0 = self._pred([], None)
+        self.v0 = v0
+        rng = np.random.default_rng(seed)
+        J = rec.q.shape[1]
+        cols = {"q": ("q", 6 + np.arange(J)), "qd": ("qd", 6 + np.arange(J)), "base_pos": ("q", np.arange(3)),
+                "base_rot": ("q", np.arange(3, 6)), "base_linvel": ("qd", np.arange(3)),
+                "base_angvel": ("qd", np.arange(3, 6))}
+        coef = np.zeros((2, len(NOISE_GROUPS), 35))
+        for k, g in enumerate(NOISE_GROUPS):
+            z = rng.normal(0, UNIT_NOISE[g], (n, group_width(g, J)))
+            for sign in (1, -1):
+                p, v = self._pred([], {g: sign * z})
+                coef[0, k] += np.mean((p - p0) ** 2, 0) / 2
+                coef[1, k] += np.mean((v - v0) ** 2, 0) / 2
+            stat, c = cols[g]
+            coef[0 if stat == "q" else 1, k, c] += UNIT_NOISE[g] ** 2  # the end state's own measurement noise
+        obs = np.stack([np.mean((p0 - p_meas) ** 2, 0), np.mean((v0 - self.v_meas) ** 2, 0)])
+        scale = _robust_variances(obs, coef)
+        self.var = {g: float(scale[k] * UNIT_NOISE[g] ** 2) for k, g in enumerate(NOISE_GROUPS)}
+        self.coef = coef
+        self.sigma = np.sqrt(np.maximum(np.einsum("kd,k->d", coef[1], scale), 1e-30))
+        zs = {g: rng.normal(0, np.sqrt(self.var[g]), (n, group_width(g, J))) for g in NOISE_GROUPS}
+        vp = self._pred([], zs)[1]
+        vm = self._pred([], {g: -z for g, z in zs.items()})[1]
+        self.bias = (vp + vm) / 2 - v0
+        """(n, 35) mean shift of a one-tick prediction from a start with sensor noise (contacts: nonlinear)."""
+
+    def _pred(self, effects, noise: dict | None, ticks: np.ndarray | None = None):
+        ticks = self.ticks if ticks is None else ticks
+        start = None
+        if noise is not None:
+            qpos, qvel = self.rp.start_states(ticks)
+            for g, z in noise.items():
+                perturb(self.plant, qpos, qvel, g, z[ticks] if len(z) != len(ticks) else z)
+            start = (qpos, qvel)
+        res = self.rp.run(effects, ticks, start)
+        return res.q_pred[:, 0], res.qd_pred[:, 0]
+
+    def residual(self, effects, ticks: np.ndarray) -> np.ndarray:
+        """(m, 35) noise-scaled one-tick velocity residual (measured - predicted, bias corrected)."""
+        v = self._pred(effects, None, ticks)[1] if effects else self.v0[ticks]
+        return (self.v_meas[ticks] - v + self.bias[ticks]) / self.sigma
+
+    def chi2(self, effects, ticks) -> float:
+        return float(np.sum(self.residual(effects, ticks) ** 2))
+
+
+def _fit_mass(ot: OneTick, base_effects: list, train: np.ndarray) -> WholeBodyClaim:
+    """Every candidate body: linear signature of a +1 kg probe; the two best refined by exact least squares."""
+    robot, plant = ot.plant.robot, ot.plant
+    r0 = ot.residual(base_effects, train)
+    v0 = ot._pred(base_effects, None, train)[1] if base_effects else ot.v0[train]
+    screen = []
+    for body in MASS_BODIES:
+        v1 = ot._pred(base_effects + [make_effect("mass_offset", robot, body=body, delta_kg=1.0)], None, train)[1]
+        s = (v1 - v0) / ot.sigma  # residual moves by -s per kg
+        ss, sr = float(np.sum(s * s)), float(np.sum(s * r0))
+        screen.append((-(sr ** 2) / max(ss, 1e-30), body, sr / max(ss, 1e-30)))
+    screen.sort()
+    best = None
+    for _, body, est in screen[:2]:
+        c = WholeBodyClaim("mass_offset", 0.0, body)
+        lo, hi = c.bounds(plant)
+        fun = lambda z, c=c: ot.residual(base_effects + [c.make(robot, z[0])], train).ravel()  # noqa: E731
+        sol = least_squares(fun, [float(np.clip(est, lo + 1e-6, hi - 1e-6))], bounds=([lo], [hi]), method="dogbox",
+                            diff_step=1e-2, max_nfev=8)
+        c.value = float(sol.x[0])
+        chi = float(np.sum(sol.fun ** 2))
+        if best is None or chi < best[0]:
+            best = (chi, c)
+    return best[1]
+
+
+def _fit_friction(ot: OneTick, base_effects: list, train: np.ndarray, replay=None) -> WholeBodyClaim:
+    """mu on a grid, refined between the best grid point's neighbours (scipy minimize_scalar, bounded). The
+    objective is the training windows' replay cost (`replay` = (replayer, training windows, floor)): sliding
+    feet are a sequence (a foot that started to slide keeps sliding), which one tick from a measured start
+    sees only in part, while in stance the soft contact moves a one-tick prediction a little with mu."""
+    robot = ot.plant.robot
+    c = WholeBodyClaim("ground_friction", ot.plant.nominal_mu)
+    if replay is None:
+        f = lambda mu: ot.chi2(base_effects + [c.make(robot, mu)], train)  # noqa: E731
+    else:
+        rp, windows, floor = replay
+        f = lambda mu: float(np.sum(joint_costs(rp.run(base_effects + [c.make(robot, mu)], windows), floor)))  # noqa: E731
+    grid = np.array(MU_GRID)
+    vals = np.array([f(mu) for mu in grid])
+    i = int(np.argmin(vals))
+    lo = grid[i - 1] if i > 0 else MU_BOUNDS[0]
+    hi = grid[i + 1] if i + 1 < len(grid) else MU_BOUNDS[1]
+    sol = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": 2e-3, "maxiter": 14})
+    c.value = float(sol.x if sol.fun < vals[i] else grid[i])
+    return c
+
+
+def _interval(ot: OneTick, claims: list[WholeBodyClaim], i: int, held: np.ndarray, window_of: np.ndarray,
+              replay=None) -> None:
+    """95 % sandwich interval of claim i from held-out data, clustered by window (fills claim.ci): the one-tick
+    residual of the held-out ticks, or for ground_friction (`replay` = (replayer, held-out windows, floor))
+    the held-out windows' replay residual in floor units, the space it was fitted in."""
+    plant, robot, c = ot.plant, ot.plant.robot, claims[i]
+    effects = [k.make(robot) for k in claims]
+    lo, hi = c.bounds(plant)
+    h = 1e-2 if c.effect == "mass_offset" else 5e-3
+    h = h if c.value + h <= hi else -h
+    if replay is None:
+        resid = lambda effs: ot.residual(effs, held)  # noqa: E731
+        windows = window_of[held]
+    else:
+        rp, hw, floor = replay
+        resid = lambda effs: (rp.run(effs, hw).res_q / floor).reshape(-1, 35)  # noqa: E731
+        windows = np.repeat(hw, rp.W)
+    r = resid(effects)
+    moved = list(effects)
+    moved[i] = c.make(robot, c.value + h)
+    jac = (resid(moved) - r) / h
+    info = float(np.sum(jac * jac))
+    score = np.array([np.sum(jac[windows == w] * r[windows == w]) for w in np.unique(windows)])
+    if info <= 1e-12:
+        c.ci = (lo, hi)
+        return
+    half = student_t.ppf(0.975, max(len(score) - 1, 1)) * np.sqrt(np.sum(score ** 2)) / info
+    c.ci = (float(max(c.value - half, lo)), float(min(c.value + half, hi)))
+
+
+def _floor(rp: FloatingReplayer, ot: OneTick, effects, pred: ReplayResult, seed: int = 1) -> np.ndarray:
+    """Per-DOF replay RMSE (35,) the model would show on data it explains: twins of every window started from
+    the measured start plus sensor noise at the calibrated levels (one group at a time, unit level, scaled)."""
+    rng = np.random.default_rng(seed)
+    J = rp.rec.q.shape[1]
+    windows = np.arange(len(rp.starts))
+    total = np.zeros(35)
+    own = {"q": (0, 6 + np.arange(J)), "qd": (1, 6 + np.arange(J)), "base_pos": (0, np.arange(3)),
+           "base_rot": (0, np.arange(3, 6))}
+    for g in NOISE_GROUPS:
+        qpos, qvel = rp.start_states(windows)
+        perturb(rp.plant, qpos, qvel, g, rng.normal(0, UNIT_NOISE[g], (len(windows), group_width(g, J))))
+        res = rp.run(effects, windows, (qpos, qvel))
+        ms = np.mean((res.q_pred - pred.q_pred) ** 2, (0, 1))
+        if g in own and own[g][0] == 0:
+            ms[own[g][1]] += UNIT_NOISE[g] ** 2
+        total += ms * ot.var[g] / UNIT_NOISE[g] ** 2
+    return np.sqrt(np.maximum(total, 1e-30))
+
+
+def _take(res: ReplayResult, windows) -> ReplayResult:
+    return ReplayResult(res.q_pred[windows], res.qd_pred[windows], res.q_meas[windows], res.qd_meas[windows])
+
+
+def _rmse(x, axes=(0, 1)):
+    return np.sqrt(np.mean(x ** 2, axis=axes))
+
+
+def _replay_test(rp, claims_with, claims_without, robot, train, held, floor, cache):
+    """Whole-body training BIC of the window replay (with - without) and the held-out gain of adding a claim."""
+    def run(claims):
+        key = tuple((c.effect, c.body, round(c.value, 9)) for c in claims)
+        if key not in cache:
+            cache[key] = rp.run([c.make(robot) for c in claims])
+        return cache[key]
+    full, less = run(claims_with), run(claims_without)
+    c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
+    c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
+    n = n_eff(len(train))
+    dbic = float(n * np.sum(np.log(c_tr / w_tr)) + (len(claims_with) - len(claims_without)) * np.log(n))
+    gain = float(1 - np.sqrt(np.sum(c_he) / np.sum(w_he)))
+    return dbic, gain, full, less
+
+
+def diagnose_floating(plant, rec: Recording, cfg):
+    """The floating-base pipeline (see the module docstring); `cfg` is a diagnose.DiagnoseConfig."""
+    from omnixtreme.mismatch.diagnose import Diagnosis
+
+    check_floating(rec)
+    fp = plant.floating_twin()
+    robot, names = fp.robot, rec.joint_names
+    dof_names = fp.dof_names()
+    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s))
+    nwin = len(rp.starts)
+    held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
+    train = np.setdiff1d(np.arange(nwin), held)
+    base = rp.run()
+    ot = OneTick(fp, rec)
+    floor = _floor(rp, ot, [], base)
+    window_of = np.full(ot.n, -1)
+    for w, k0 in enumerate(rp.starts):
+        window_of[k0:k0 + rp.W] = w
+    train_ticks = np.flatnonzero(np.isin(window_of, train))
+    held_ticks = np.flatnonzero(np.isin(window_of, held))
+    bj = joints_only(base)
+    base_j, held_before = _rmse(bj.res_q), float(_rmse(bj.res_q[held], None))
+    report = {
+        "baseline": {"rmse_q": float(_rmse(bj.res_q, None)), "rmse_qd": float(_rmse(bj.res_qd, None)),
+                     "per_joint_rmse_q": {n: float(v) for n, v in zip(names, base_j)}},
+        "localization": localize(rec, bj),
+        "effects": [], "verdict": "none",
+        "fit": {"heldout_rmse_before": held_before, "heldout_rmse_after": held_before, "improvement": 0.0},
+    }
+    J = len(names)
+    noise = {"q_std": np.full(J, np.sqrt(ot.var["q"])), "qd_std": np.full(J, np.sqrt(ot.var["qd"]))}
+    diag = Diagnosis(report=report, baseline=bj, after=bj, floor=floor[6:], floor_after=floor[6:], noise=noise,
+                     fingerprints=classic_fingerprints(rec, bj))
+    r0 = ot.residual([], np.arange(ot.n))
+    diag.torque_chi2 = np.mean(r0 ** 2, 0)[6:]
+    diag.notes.append("floating base: whole-body effects (mass_offset, ground_friction) fitted; calibrated base noise "
+                      + ", ".join(f"{g} {np.sqrt(ot.var[g]):.2e}" for g in NOISE_GROUPS[2:]))
+    logm = np.log(len(train_ticks))
+    claims: list[WholeBodyClaim] = []
+    cache: dict = {}
+    for _ in range(len(FAMILIES)):
+        base_eff = [c.make(robot) for c in claims]
+        chi_base = ot.chi2(base_eff, train_ticks)
+        options = []
+        for fam in FAMILIES:
+            if any(c.effect == fam for c in claims):
+                continue
+            c = (_fit_mass(ot, base_eff, train_ticks) if fam == "mass_offset"
+                 else _fit_friction(ot, base_eff, train_ticks, (rp, train, floor)))
+            c.tick_dbic = ot.chi2(base_eff + [c.make(robot)], train_ticks) - chi_base + logm
+            options.append(c)
+            diag.candidates.append({"joint": "(whole body)", "effect": fam, "delta_bic": c.tick_dbic,
+                                    "heldout_gain": float("nan"), "params": c.params(), "chosen": False})
+        if not options:
+            break
+        # eligible: the whole-body replay BIC of the training windows needs it and the held-out windows improve;
+        # a mass offset must also lower the one-tick BIC (ground friction is judged on the replay it was fitted
+        # on: in stance the soft contact moves one-tick predictions with mu, slipping shows over a window)
+        eligible = []
+        for k, c in enumerate(options):
+            dbic, gain, _, _ = _replay_test(rp, claims + [c], claims, robot, train, held, floor, cache)
+            diag.candidates[-len(options) + k]["heldout_gain"] = gain
+            ok = dbic < -cfg.delta_bic and gain >= cfg.min_heldout_gain and (
+                c.effect != "mass_offset" or c.tick_dbic < -cfg.delta_bic)
+            if ok:
+                eligible.append((dbic, k, c))
+            else:
+                diag.notes.append(f"{c.effect} {c.params()} not claimed (one-tick dBIC {c.tick_dbic:.0f}, replay "
+                                  f"dBIC {dbic:.0f}, held-out gain {gain:.0%})")
+        if not eligible:
+            break
+        claims.append(min(eligible)[2])
+    for i, c in enumerate(claims):
+        _interval(ot, claims, i, held_ticks, window_of, (rp, held, floor) if c.effect == "ground_friction" else None)
+    kept = []
+    for c in claims:
+        null = c.null(fp)
+        if c.ci[0] <= null <= c.ci[1]:
+            diag.notes.append(f"{c.effect} dropped (its held-out interval {c.ci} contains the null value {null:g})")
+        else:
+            kept.append(c)
+    claims = kept
+    effects = [c.make(robot) for c in claims]
+    after = rp.run(effects) if effects else base
+    for i, c in enumerate(claims):
+        others = claims[:i] + claims[i + 1:]
+        dbic, _, full, less = _replay_test(rp, claims, others, robot, train, held, floor, cache)
+        report["effects"].append({
+            "effect": c.effect, "joints": [], "params": c.params(), "ci": {c.param: [c.ci[0], c.ci[1]]},
+            "delta_bic": dbic,
+            "heldout_rmse_before": float(_rmse(less.res_q[held][..., 6:], None)),
+            "heldout_rmse_after": float(_rmse(full.res_q[held][..., 6:], None)),
+        })
+        for cand in diag.candidates:
+            if cand["effect"] == c.effect and cand["params"] == c.params():
+                cand["chosen"] = True
+    report["effects"].sort(key=lambda e: e["delta_bic"])
+    # verdict: still significant in the replay (vs the identified twin's floor) and in the one-tick residual
+    floor_after = _floor(rp, ot, effects, after) if effects else floor
+    rmse = _rmse(after.res_q)
+    in_replay = (rmse > cfg.unexplained_significance * floor_after) & (rmse - floor_after > cfg.min_excess_rad)
+    chi = np.mean(ot.residual(effects, np.arange(ot.n)) ** 2, 0)
+    still = in_replay & (chi > cfg.unexplained_chi2)
+    report["verdict"] = "unexplained" if still.any() else ("explained" if claims else "none")
+    aj = joints_only(after)
+    after_h = float(_rmse(aj.res_q[held], None))
+    report["fit"] = {"heldout_rmse_before": held_before, "heldout_rmse_after": after_h,
+                     "improvement": float(1 - after_h / held_before)}
+    diag.unexplained_joints = [dof_names[d] for d in np.flatnonzero(still)]
+    diag.identified, diag.after, diag.floor_after = effects, aj, floor_after[6:]
+    return diag
