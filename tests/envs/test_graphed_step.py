@@ -1,4 +1,8 @@
-"""The env step captured as one CUDA graph gives the same trajectory as the eager step (GPU only)."""
+"""The env step captured as one CUDA graph gives the same step as the eager step (GPU only).
+
+MuJoCo-Warp on a GPU is not bitwise deterministic (contact atomics): two eager envs fed the same actions agree
+to ~1e-5 for two steps and then drift apart by up to 0.2 in a joint velocity (measured on an H100). So the
+step is compared from the same state: before every step the graphed env gets the eager env's physics state."""
 
 import pytest
 import torch
@@ -7,6 +11,13 @@ from omnixtreme.envs import make_env
 from omnixtreme.motion import MotionLibrary, synthetic
 
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+
+
+def sync_physics(dst, src) -> None:
+    """Copy src's physics state (and solver warm start) into dst's buffers in place (the graph reads them)."""
+    for name in ("qpos", "qvel", "_qacc_warmstart"):
+        getattr(dst.sim, name).copy_(getattr(src.sim, name))
+    dst.sim.kinematics()
 
 
 def deterministic_env(graph: bool, motion):
@@ -23,6 +34,7 @@ def test_graph_step_matches_eager():
     g = torch.Generator(device="cuda").manual_seed(0)
     for _ in range(20):
         a = torch.randn(64, 29, device="cuda", generator=g) * 0.3
+        sync_physics(graphed, eager)
         obs_g, rew_g, done_g, ex_g = graphed.step(a)
         obs_e, rew_e, done_e, ex_e = eager.step(a)
         torch.testing.assert_close(obs_g["policy"], obs_e["policy"], atol=2e-3, rtol=1e-3)
@@ -50,6 +62,7 @@ def test_graph_keeps_env_state_live_and_follows_pinned_starts():
         g = torch.Generator(device="cuda").manual_seed(frame)
         for _ in range(5):
             a = torch.randn(64, 29, device="cuda", generator=g) * 0.3
+            sync_physics(graphed, eager)
             graphed.step(a)
             eager.step(a)
             torch.testing.assert_close(graphed.state.body_pos_w, eager.state.body_pos_w, atol=2e-3, rtol=1e-3)
