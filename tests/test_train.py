@@ -4,6 +4,9 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
+
+import torch
 
 TINY = ["stage=expert", "num_envs=2", "stage.num_steps_per_env=8", "stage.ppo.num_mini_batches=1", "dr=none"]
 
@@ -30,6 +33,23 @@ def test_expert_trains_and_resumes(tmp_path):
     rows = json.loads((run_dir / "history.json").read_text())["iterations"]
     assert [r["iteration"] for r in rows] == [0, 0, 1]  # rsl-rl repeats the checkpoint's number at the seam
     assert rows[0]["wall_s"] < rows[1]["wall_s"] < rows[2]["wall_s"]
+    state = torch.load(run_dir / "sampler_state.pt")
+    assert state["iteration"] == 1 and state["fail_ema"].ndim == 1
+
+
+def test_sampler_state_round_trip(tmp_path):
+    """A resumed run starts from the saved failure weights, and refuses a state of another motion set."""
+    from omnixtreme.stages.expert import load_sampler_state, save_training_state
+    from omnixtreme.stages.history import TrainingHistory
+
+    env = SimpleNamespace(sampler=SimpleNamespace(fail_ema=torch.tensor([0.0, 0.3, 0.7])))
+    save_training_state(tmp_path, TrainingHistory(["a"], "cpu"), env, 50)
+    assert (tmp_path / "history.json").is_file()
+    fresh = SimpleNamespace(sampler=SimpleNamespace(fail_ema=torch.zeros(3)))
+    assert load_sampler_state(tmp_path, fresh) == 50
+    assert torch.equal(fresh.sampler.fail_ema, torch.tensor([0.0, 0.3, 0.7]))
+    other = SimpleNamespace(sampler=SimpleNamespace(fail_ema=torch.zeros(5)))
+    assert load_sampler_state(tmp_path, other) is None and not other.sampler.fail_ema.any()
 
 
 def test_multirun_sweeps_motions(tmp_path):

@@ -8,7 +8,7 @@
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on
 #   expert_ab single-clip experts on $AB_CLIP side by side, one per ';'-separated override set in $VARIANTS
-#             (default: BeyondMimic as is | rewards.only_positive=true | stage.init_noise_std=0.5), $MIN each
+#             (default: the project's | rewards.only_positive=true | stage.init_noise_std=1.0 (BeyondMimic)), $MIN each
 # Everything that must come back is packed into $OUT (at most 8 files of 16 MiB).
 #   OUT=$OUT bash tools/gpu_pipeline.sh experts
 # Dry run of the plumbing on the CPU: DEVICE=cpu WORLDS=16 MIN=0.05 EXTRA="stage.size=tiny" EVAL_EXTRA="num_rollouts=1"
@@ -17,6 +17,7 @@ PHASE=${1:?phase: experts | distill | residual | bench | expert_ab}
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 MIN=${MIN:-6}
 DEVICE=${DEVICE:-cuda}; EXTRA=${EXTRA:-}; EVAL_EXTRA=${EVAL_EXTRA:-}   # EXTRA: distill / residual overrides
+EXPERT_EXTRA=${EXPERT_EXTRA:-}                                           # overrides of the experts phase
 if [ "$DEVICE" != cpu ]; then bash .gpuB/install.sh > "$OUT/install.txt" 2>&1 || { cat "$OUT/install.txt"; exit 3; }; fi
 # GIT_PYTHON_REFRESH: the host has no git binary; rsl-rl imports GitPython for its code-state log
 export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warp-cache PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
@@ -37,7 +38,7 @@ experts)
   [ "$DEVICE" = cpu ] || nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
   clip_folder
   train stage=expert stage.batched=true motion=gpu_clips num_envs=${WORLDS:-8192} stage.max_iterations=100000 \
-    stage.max_minutes=$MIN stage.save_interval=100 run_name=expert_gpu ${RESUME:+resume=true} 2>&1 | log 12 \
+    stage.max_minutes=$MIN stage.save_interval=100 run_name=expert_gpu ${RESUME:+resume=true} $EXPERT_EXTRA 2>&1 | log 12 \
     | tee "$OUT/expert_train.txt"
   tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra}
   ;;
@@ -86,7 +87,7 @@ residual)
   ;;
 expert_ab)
   clip_folder
-  IFS=';' read -ra variants <<< "${VARIANTS:-baseline=true;rewards.only_positive=true;stage.init_noise_std=0.5}"
+  IFS=';' read -ra variants <<< "${VARIANTS:-baseline=true;rewards.only_positive=true;stage.init_noise_std=1.0}"
   i=0
   for v in "${variants[@]}"; do
     overrides=(); [ "$v" = baseline=true ] || read -ra overrides <<< "$v"

@@ -54,6 +54,8 @@ def _settings_line(ev: dict) -> str:
 def experts(root: Path, device: str, eval_json: Path | None = None, notes: str = "") -> tuple[dict, str]:
     run = root / "outputs" / "expert_gpu"
     summary, history = _load(run / "summary.json"), _load(run / "history.json")
+    # a run resumed after a lost call may carry a merged history (rows before the seam from tensorboard)
+    wall = history["iterations"][-1]["wall_s"] if history["iterations"] else summary["wall_s"]
     ev = _load(eval_json or root / "outputs" / "eval" / "experts" / "eval.json")
     times = summary["time_to_mpjpe_s"]
     iters = history["iterations"]
@@ -76,11 +78,13 @@ def experts(root: Path, device: str, eval_json: Path | None = None, notes: str =
                                                   "device=cuda"},
         "notes": notes,
         "training": {"num_envs": _num_envs(run), "experts": len(rows),
-                     "iterations": summary["iterations"], "wall_s": summary["wall_s"],
+                     "iterations": summary["iterations"], "wall_s": wall,
+                     "history_merged_from": history.get("merged_from"),
                      "stopped_by_time_budget": summary.get("stopped_by_time_budget"),
                      "ppo_env_steps_per_s_median": summary["ppo_env_steps_per_s"],
-                     "collect_env_steps_per_s_median": statistics.median(r["collect_env_steps_per_s"]
-                                                                         for r in iters[1:] or iters),
+                     "collect_env_steps_per_s_median": statistics.median(
+                         [r["collect_env_steps_per_s"] for r in iters[1:] if "collect_env_steps_per_s" in r]
+                         or [r["collect_env_steps_per_s"] for r in iters if "collect_env_steps_per_s" in r]),
                      "time_to_mpjpe_s_all_clips": times["all"]},
         "eval_settings": ev["settings"], "clips": rows,
         "aggregate": {**_metrics(agg), "median_mpjpe_mm": agg["median_mpjpe_mm"], "clips": agg["clips"],
@@ -92,7 +96,7 @@ def experts(root: Path, device: str, eval_json: Path | None = None, notes: str =
           f"Reproduce: `{result['commands']['pipeline']}` — i.e. `{result['commands']['train']}` then "
           f"`{result['commands']['eval']}`.", "", *([notes, ""] if notes else []),
           f"Training: {len(rows)} experts in one process, {summary['iterations']} PPO iterations in "
-          f"{summary['wall_s']:.0f} s wall-clock; PPO throughput (collect + update) median "
+          f"{wall:.0f} s wall-clock; PPO throughput (collect + update) median "
           f"{summary['ppo_env_steps_per_s']:,.0f} env steps/s, collection alone "
           f"{result['training']['collect_env_steps_per_s_median']:,.0f}.", "",
           f"Eval: {_settings_line(ev)}; success = episode ends by time-out.", "",
@@ -116,16 +120,18 @@ def plot_expert_curves(history: dict, out: Path, title: str) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in history["iterations"] if "per_clip_mpjpe_mm" in r]
+    every = history["iterations"]
+    rows = [r for r in every if "per_clip_mpjpe_mm" in r]
     t = [r["wall_s"] / 60 for r in rows]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
-    for clip in rows[0]["per_clip_mpjpe_mm"]:
+    for clip in rows[0]["per_clip_mpjpe_mm"] if rows else ():
         ax1.plot(t, [r["per_clip_mpjpe_mm"][clip] for r in rows], lw=1, label=clip)
+    ax1.plot([r["wall_s"] / 60 for r in every], [r["mpjpe_mm"] for r in every], color="k", lw=2, label="all clips")
     for target in (50, 40):
         ax1.axhline(target, color="grey", ls=":", lw=0.8)
     ax1.set(xlabel="wall-clock [min]", ylabel="training body error [mm]", title=title)
     ax1.legend(fontsize=6)
-    ax2.plot(t, [r.get("episode_length", float("nan")) for r in rows], color="k", lw=1)
+    ax2.plot([r["wall_s"] / 60 for r in every], [r.get("episode_length", float("nan")) for r in every], color="k", lw=1)
     ax2.set(xlabel="wall-clock [min]", ylabel="mean episode length [steps]", title="episode length (all clips)")
     fig.tight_layout()
     fig.savefig(out, dpi=90)

@@ -119,10 +119,38 @@ def learn_within_budget(runner, iterations: int, init_at_random_ep_len: bool) ->
         return True
 
 
+SAMPLER_STATE = "sampler_state.pt"
+"""The adaptive start sampler's failure EMA beside the checkpoints (resume goes on with it, not from uniform)."""
+
+
+def save_training_state(run_dir: Path, history: TrainingHistory, env, iteration: int) -> None:
+    """history.json and the sampler state as of `iteration`: written with every checkpoint, so a run killed
+    from outside (a device call's time limit) resumes with its curve and its start-frame weights."""
+    history.write(run_dir / "history.json")
+    tmp = run_dir / (SAMPLER_STATE + ".tmp")
+    torch.save({"iteration": iteration, "fail_ema": env.sampler.fail_ema.detach().cpu()}, tmp)
+    tmp.replace(run_dir / SAMPLER_STATE)
+
+
+def load_sampler_state(run_dir: Path, env) -> int | None:
+    """Restore the sampler's failure EMA saved by `save_training_state` (None: nothing saved / other clips)."""
+    path = run_dir / SAMPLER_STATE
+    if not path.is_file():
+        return None
+    state = torch.load(path, map_location="cpu")
+    if state["fail_ema"].shape != env.sampler.fail_ema.shape:
+        print(f"warning: {path}: sampler state for {state['fail_ema'].numel()} bins, the motion now has "
+              f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
+        return None
+    env.sampler.fail_ema.copy_(state["fail_ema"].to(env.sampler.fail_ema.device))
+    return int(state["iteration"])
+
+
 def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str = "expert",
-                         max_minutes: float | None = None) -> tqdm:
+                         max_minutes: float | None = None, run_dir: Path | None = None) -> tqdm:
     """Replace rsl-rl's per-iteration console block with one tqdm line (tensorboard logging is unchanged)
-    and record the iteration in `history`; past `max_minutes` of wall-clock time, stop training."""
+    and record the iteration in `history`; past `max_minutes` of wall-clock time, stop training. With
+    `run_dir`, the history and sampler state are saved at every checkpoint iteration (rsl-rl's save_interval)."""
     bar = tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, disable=not distributed.is_main())
     original_log = runner.logger.log
     original_step = runner.logger.process_env_step
@@ -141,6 +169,8 @@ def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str
         postfix["steps/s"] = f"{row['env_steps_per_s']:.0f}"
         bar.set_postfix(postfix)
         bar.update(1)
+        if run_dir is not None and distributed.is_main() and kwargs["it"] % runner.cfg["save_interval"] == 0:
+            save_training_state(run_dir, history, runner.env, kwargs["it"])
         if max_minutes is not None and distributed.from_main(history.session_wall_s() >= 60.0 * float(max_minutes)):
             raise TimeBudgetReached(kwargs["it"])
 
@@ -175,12 +205,14 @@ def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, exp
         if checkpoint is not None:
             runner.load(str(checkpoint))
             print(f"resumed from {checkpoint} (iteration {runner.current_learning_iteration})")
+            load_sampler_state(run_dir, env)
     remaining = int(cfg.stage.max_iterations) - runner.current_learning_iteration
     history = (TrainingHistory.resume(run_dir / "history.json", list(env.motion.clip_names), env.device,
                                       runner.current_learning_iteration) if cfg.resume
                else TrainingHistory(list(env.motion.clip_names), env.device))
     max_minutes = cfg.stage.get("max_minutes")
-    bar = _attach_progress_bar(runner, max(remaining, 0), history, str(cfg.stage.get("name", "expert")), max_minutes)
+    bar = _attach_progress_bar(runner, max(remaining, 0), history, str(cfg.stage.get("name", "expert")), max_minutes,
+                               run_dir)
     stopped_by_budget = remaining > 0 and learn_within_budget(runner, remaining, init_at_random_ep_len=True)
     bar.close()
     data_parallel = distributed.summary(env.num_envs, runner.alg.actor, runner.alg.critic)
@@ -191,7 +223,7 @@ def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, exp
                "stopped_by_time_budget": stopped_by_budget, "max_minutes": max_minutes,
                "checkpoint": str(latest_checkpoint(run_dir)), "experts": experts, **history.summary(),
                **data_parallel}
-    history.write(run_dir / "history.json")
+    save_training_state(run_dir, history, env, runner.current_learning_iteration)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary))
     return summary
