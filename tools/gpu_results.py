@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+from functools import partial
 from pathlib import Path
 
 PIPELINE = "OUT=$OUT bash tools/gpu_pipeline.sh {phase}   # after bash .gpuA/stage.sh (README: GPU usage)"
@@ -139,7 +140,7 @@ def plot_expert_curves(history: dict, out: Path, title: str) -> Path:
     return out
 
 
-def distill(root: Path, device: str) -> tuple[dict, str]:
+def distill(root: Path, device: str, notes: str = "") -> tuple[dict, str]:
     out = root / "outputs"
     runs = [("from-scratch multi-motion PPO", "ppo_multi_gpu"), ("specialist → unified MLP (DAgger, MSE)",
                                                                  "distill_mlp_gpu"),
@@ -151,7 +152,8 @@ def distill(root: Path, device: str) -> tuple[dict, str]:
         train = {"iterations": summary.get("iterations"), "wall_s": summary.get("wall_s"),
                  "parameters": summary.get("parameters")}
         if "throughput" in summary:
-            train["rollout_samples_per_s"] = summary["throughput"].get("rollout_samples_per_s")
+            train.update(summary["throughput"])
+            train["memory"] = summary.get("memory")
         else:
             train["ppo_env_steps_per_s"] = summary.get("ppo_env_steps_per_s")
         rows.append({"method": label, "run": name, **_metrics(ev["aggregate"]),
@@ -164,8 +166,10 @@ def distill(root: Path, device: str) -> tuple[dict, str]:
               "eval_settings": _load(out / "eval" / runs[0][1] / "eval.json")["settings"], "rows": rows,
               "experts_reference": _metrics(ev0["aggregate"]) if ev0 else None,
               "goal": "flow <= MLP <= PPO on MPJPE, the reverse on success (OmniXtreme: 32.65 mm / 97.17 % flow)"}
+    result["notes"] = notes
     md = [f"# Distillation: OmniXtreme Tab. II ({device})", "", f"Reproduce: `{result['commands']['pipeline']}` "
           "(trains the three side by side on one GPU, the same wall-clock budget each, then evaluates).", "",
+          *([notes, ""] if notes else []),
           f"Eval: {_settings_line(_load(out / 'eval' / runs[0][1] / 'eval.json'))}.", "",
           "| method | MPJPE [mm] | Δvel [mm/frame] | Δacc [mm/frame²] | success [%] | iterations | wall [s] |",
           "|---|---:|---:|---:|---:|---:|---:|"]
@@ -173,6 +177,19 @@ def distill(root: Path, device: str) -> tuple[dict, str]:
         md.append(_table_row(r["method"], r, [str(r["training"]["iterations"]), _fmt(r["training"]["wall_s"], 0)]))
     if ev0:
         md.append(_table_row("*(per-clip experts, for reference)*", ev0["aggregate"], ["", ""]))
+    md += ["", "Throughput and memory of the DAgger runs (during the side-by-side training):", "",
+           "| student | parameters | rollout samples/s | FM/MSE train samples/s | student inference steps/s "
+           "(batch) | batch-1 latency [ms] | GPU peak allocated [MB] | replay buffer [GB] |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        t = r["training"]
+        if "train_samples_per_s" not in t:
+            continue
+        mem = t.get("memory") or {}
+        md.append(f"| {r['run']} | {t['parameters']:,} | {t['rollout_samples_per_s']:,.0f} | "
+                  f"{t['train_samples_per_s']:,.0f} | {t['student_inference_steps_per_s']:,.0f} "
+                  f"({t['student_inference_batch']}) | {t['student_latency_batch1_ms']:.2f} | "
+                  f"{_fmt(mem.get('gpu_max_allocated_mb'), 0)} | {_fmt(mem.get('replay_buffer_bytes'), 2, 1e-9)} |")
     return result, "\n".join(md) + "\n"
 
 
@@ -291,8 +308,8 @@ def main() -> None:
             args.eval_json.write_text(json.dumps(data, indent=2) + "\n")
         result, md = experts(args.root, args.device, args.eval_json, args.notes)
     else:
-        result, md = {"distill": distill, "residual": residual,
-                      "expert_ab": expert_ab}[args.phase](args.root, args.device)
+        result, md = ({"distill": partial(distill, notes=args.notes), "residual": residual,
+                       "expert_ab": expert_ab}[args.phase](args.root, args.device))
     args.out.mkdir(parents=True, exist_ok=True)
     if "_ab_plot" in result:
         plot_ab_curves(*result.pop("_ab_plot"), args.out / "expert_ab_curves.png")

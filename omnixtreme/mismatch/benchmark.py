@@ -153,6 +153,42 @@ def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 
     return result
 
 
+def effect_joint_improvement(effect: dict | None) -> float:
+    """Held-out RMSE gain on the joints of the top reported effect (the whole-robot figure of report["fit"] is
+    diluted by the ~27 joints at the noise floor when one or two joints carry the effect)."""
+    if not effect or not effect["heldout_rmse_before"]:
+        return 0.0
+    return float(1.0 - effect["heldout_rmse_after"] / effect["heldout_rmse_before"])
+
+
+def summarize_fixed(rows: list[dict]) -> tuple[dict, dict]:
+    """The benchmark scores (and per-effect rates) of the gantry cases' rows (cases.json)."""
+    eff = [r for r in rows if r["concealed"] in EFFECTS]
+    errs = [r["param_rel_error"] for r in eff if r.get("param_rel_error") is not None]
+    mean = lambda xs: float(np.mean(xs)) if len(xs) else None  # noqa: E731
+    summary = {
+        "effect_named": mean([r["effect_ok"] for r in eff]),
+        "joints_right": mean([r["joints_ok"] for r in eff]),
+        "median_param_rel_error": float(np.median(errs)) if errs else None,
+        "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
+        "cases_heldout_improvement_ge_0.5": mean([r["improvement"] >= 0.5 for r in eff]),
+        "median_heldout_improvement_effect_joints": (float(np.median([r["improvement_effect_joints"] for r in eff]))
+                                                     if eff and "improvement_effect_joints" in eff[0] else None),
+        "cases_effect_joints_improvement_ge_0.5": (mean([r["improvement_effect_joints"] >= 0.5 for r in eff])
+                                                   if eff and "improvement_effect_joints" in eff[0] else None),
+        "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
+        "out_of_library_unexplained": mean([r["verdict"] == "unexplained" for r in rows
+                                            if r["concealed"] in OUT_OF_LIBRARY]),
+        "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
+        "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
+    }
+    per_effect = {k: {"cases": sum(r["concealed"] == k for r in eff),
+                      "named": float(np.mean([r["effect_ok"] for r in eff if r["concealed"] == k])),
+                      "joints": float(np.mean([r["joints_ok"] for r in eff if r["concealed"] == k]))}
+                  for k in EFFECTS if any(r["concealed"] == k for r in eff)}
+    return summary, per_effect
+
+
 def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: int, docs: bool,
                out_of_library: bool = True) -> dict:
     plant = Plant()
@@ -202,7 +238,7 @@ def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: in
                "named": top["effect"] if top else "none", "found_joints": top["joints"] if top else [],
                "all_effects": [(e["effect"], e["joints"]) for e in rep["effects"]],
                "improvement": rep["fit"]["improvement"], "runtime_s": runtime, "recording": str(path),
-               "redraws": redraws}
+               "redraws": redraws, "improvement_effect_joints": effect_joint_improvement(top)}
         if kind in EFFECTS:
             row["effect_ok"] = row["named"] == kind
             row["joints_ok"] = sorted(row["found_joints"]) == sorted(row["joints"])
@@ -217,24 +253,7 @@ def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: in
         (out / "cases.json").write_text(json.dumps(rows, indent=1))  # partial results survive an interrupted run
         print(f"case {i:02d} {kind:18s} -> {row['named']:18s} {row['verdict']:11s} joints_ok={row.get('joints_ok')} "
               f"err={row.get('param_rel_error')} impr={row['improvement']:.2f} {runtime:.1f}s", flush=True)
-    eff = [r for r in rows if r["concealed"] in EFFECTS]
-    errs = [r["param_rel_error"] for r in eff if r.get("param_rel_error") is not None]
-    mean = lambda xs: float(np.mean(xs)) if len(xs) else None  # noqa: E731
-    summary = {
-        "effect_named": mean([r["effect_ok"] for r in eff]),
-        "joints_right": mean([r["joints_ok"] for r in eff]),
-        "median_param_rel_error": float(np.median(errs)) if errs else None,
-        "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
-        "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
-        "out_of_library_unexplained": mean([r["verdict"] == "unexplained" for r in rows
-                                            if r["concealed"] in OUT_OF_LIBRARY]),
-        "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
-        "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
-    }
-    per_effect = {k: {"cases": sum(r["concealed"] == k for r in eff),
-                      "named": float(np.mean([r["effect_ok"] for r in eff if r["concealed"] == k])),
-                      "joints": float(np.mean([r["joints_ok"] for r in eff if r["concealed"] == k]))}
-                  for k in EFFECTS if any(r["concealed"] == k for r in eff)}
+    summary, per_effect = summarize_fixed(rows)
     command = (f"python -m omnixtreme.mismatch benchmark out={out} cases={cases} seed={seed} "
                f"duration={duration_s:g} controls={controls}" + ("" if out_of_library else " out_of_library=false"))
     device = (f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores shared), classic MuJoCo, "
@@ -250,7 +269,10 @@ def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: in
 
 
 GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_param_rel_error": "<= 0.2",
-         "median_heldout_improvement": ">= 0.5", "false_alarms": "<= 0.1", "out_of_library_unexplained": "1.0",
+         "median_heldout_improvement": ">= 0.5 (whole robot)", "cases_heldout_improvement_ge_0.5": "(read per case)",
+         "median_heldout_improvement_effect_joints": ">= 0.5 (on the effect's joints)",
+         "cases_effect_joints_improvement_ge_0.5": "(read per case)",
+         "false_alarms": "<= 0.1", "out_of_library_unexplained": "1.0",
          "median_runtime_s": "<= 120 for 60 s", "max_runtime_s": "<= 120 for 60 s"}
 
 
@@ -379,6 +401,11 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         "median_param_rel_error": float(np.median(errs)) if errs else None,
         "truth_in_95ci": mean([r["truth_in_ci"] for r in eff if "truth_in_ci" in r]),
         "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
+        "cases_heldout_improvement_ge_0.5": mean([r["improvement"] >= 0.5 for r in eff]),
+        "median_heldout_improvement_effect_joints": (float(np.median([r["improvement_effect_joints"] for r in eff]))
+                                                     if eff and "improvement_effect_joints" in eff[0] else None),
+        "cases_effect_joints_improvement_ge_0.5": (mean([r["improvement_effect_joints"] >= 0.5 for r in eff])
+                                                   if eff and "improvement_effect_joints" in eff[0] else None),
         "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
         "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
         "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
@@ -394,7 +421,10 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
 
 
 FLOATING_GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_param_rel_error": "<= 0.2",
-                  "median_heldout_improvement": ">= 0.5", "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
+                  "median_heldout_improvement": ">= 0.5 (whole robot)", "cases_heldout_improvement_ge_0.5": "(read per case)",
+         "median_heldout_improvement_effect_joints": ">= 0.5 (on the effect's joints)",
+         "cases_effect_joints_improvement_ge_0.5": "(read per case)",
+         "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
 
 
 def write_floating_docs(result: dict, docs: Path | None = None) -> None:
