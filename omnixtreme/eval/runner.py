@@ -202,6 +202,14 @@ def own_motion(policy) -> str | list[str]:
     motion = (policy.train_config or {}).get("motion")
     if not motion:
         raise ValueError(f"{getattr(policy, 'checkpoint', policy)}: its train config names no motion; give motion=")
+    missing = [m for m in ([motion] if isinstance(motion, str) else motion)
+               if not Path(m).exists() and not str(m).startswith("data/motions/synthetic")]
+    if missing:  # e.g. committed experts trained on the GPU host's copy of the clips
+        from omnixtreme.config import ConfigError
+
+        raise ConfigError(f"{getattr(policy, 'checkpoint', policy)}: it was trained on {missing[0]!r}, which is not "
+                         f"here; give motion=<that clip's file or its folder> (e.g. ../shared/motions/"
+                         f"{Path(missing[0]).name})")
     return motion
 
 
