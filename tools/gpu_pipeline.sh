@@ -61,6 +61,10 @@ distill)
     | tee "$OUT/distill_logs.txt"
   tar czf "$OUT/distill_gpu.tgz" outputs/eval outputs/{distill_flow_gpu,distill_mlp_gpu}/{history.json,summary.json} \
     outputs/ppo_multi_gpu/{history.json,summary.json,experts,.hydra}
+  # the flow student itself (fp16, ~33 MB, in parts) for ONNX export, latency and sim2sim on the CPU
+  slim=$(python3 tools/slim_checkpoint.py outputs/distill_flow_gpu outputs/distill_flow_slim | tee -a "$OUT/distill_logs.txt" \
+    | sed 's/.* -> \(.*\) (.*/\1/')
+  split -b 15M "$slim" "$OUT/flow_$(basename "$slim").part-"   # rejoin: cat flow_<name>.part-* > <run>/<name>
   ;;
 residual)
   clip_folder

@@ -49,7 +49,7 @@ from tqdm import tqdm
 
 from omnixtreme import distributed
 from omnixtreme.config import ConfigError
-from omnixtreme.stages.distill_utils import Timer, gpu_memory, inference_benchmark, resume_student
+from omnixtreme.stages.distill_utils import Timer, gpu_memory, gradient_steps, inference_benchmark, resume_student
 
 
 @dataclass
@@ -253,16 +253,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         # ---- 2. learning: gradient steps on the aggregated buffer ------------------------------------------
         student.train()
         timer.start("learn")
-        loss_sum = torch.zeros((), device=device)
-        for _ in range(s.gradient_steps):
-            o, a = buffer.sample(s.batch_size)
-            loss = student.loss(o, a)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            distributed.average_gradients(student.parameters())
-            torch.nn.utils.clip_grad_norm_(student.parameters(), s.max_grad_norm)
-            optimizer.step()
-            loss_sum += loss.detach()
+        loss_sum = gradient_steps(student, optimizer, buffer, s.gradient_steps, s.batch_size, s.max_grad_norm)
         timer.stop("learn")
 
         # ---- 3. logs and checkpoints (one host sync per iteration) -----------------------------------------

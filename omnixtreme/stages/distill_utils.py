@@ -84,3 +84,22 @@ def resume_student(run_dir, model, optimizer, device) -> tuple[int, list]:
     optimizer.load_state_dict(saved["optimizer"])
     print(f"resumed from {last} (iteration {saved['iteration']})")
     return int(saved["iteration"]) + 1, list(saved.get("history", []))
+
+
+def gradient_steps(student, optimizer, buffer, steps: int, batch_size: int, max_grad_norm: float) -> torch.Tensor:
+    """`steps` supervised updates of the student on batches drawn from the aggregated DAgger buffer (its own
+    loss: flow matching or MSE to the teacher's action); gradients averaged over ranks under torchrun.
+    Returns the summed loss as a device tensor (no host sync)."""
+    from omnixtreme import distributed
+
+    loss_sum = torch.zeros((), device=next(student.parameters()).device)
+    for _ in range(steps):
+        o, a = buffer.sample(batch_size)
+        loss = student.loss(o, a)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        distributed.average_gradients(student.parameters())
+        torch.nn.utils.clip_grad_norm_(student.parameters(), max_grad_norm)
+        optimizer.step()
+        loss_sum += loss.detach()
+    return loss_sum

@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from omnixtreme.config import ConfigError
 from omnixtreme.stages.distill import DistillConfig
-from omnixtreme.stages.distill_utils import Timer, inference_benchmark, resume_student
+from omnixtreme.stages.distill_utils import Timer, gradient_steps, inference_benchmark, resume_student
 
 
 @dataclass
@@ -155,15 +155,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         timer.stop("collect")
         student.train()
         timer.start("learn")
-        loss_sum = torch.zeros((), device=device)
-        for _ in range(s.gradient_steps):
-            o, a = buffer.sample(s.batch_size)
-            loss = student.loss(o, a)  # ||a_student - a_teacher||^2 (mean over joints and batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(student.parameters(), s.max_grad_norm)
-            optimizer.step()
-            loss_sum += loss.detach()
+        # ||a_student - a_teacher||^2 (mean over joints and batch)
+        loss_sum = gradient_steps(student, optimizer, buffer, s.gradient_steps, s.batch_size, s.max_grad_norm)
         timer.stop("learn")
         t = timer.read()
         row = {"iteration": it, "beta": beta, "loss": float(loss_sum) / s.gradient_steps,
