@@ -7,17 +7,22 @@
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on
+#   teacher   ExBody2 teacher (privileged PPO, reward=exbody2, motor-strength DR) on $CLIPS for $MIN minutes, and
+#             beside it the CVAE motion synthesis on all of shared_motions
+#   students  ExBody2 students from that teacher side by side ($MIN each): H=10 DAgger, H=10 without DAgger,
+#             H=0, H=25; evals of teacher and students with ExBody2 metrics; curation scores of shared_motions
 #   expert_ab single-clip experts on $AB_CLIP side by side, one per ';'-separated override set in $VARIANTS
 #             (default: the project's | rewards.only_positive=true | stage.init_noise_std=1.0 (BeyondMimic)), $MIN each
 # Everything that must come back is packed into $OUT (at most 8 files of 16 MiB).
 #   OUT=$OUT bash tools/gpu_pipeline.sh experts
 # Dry run of the plumbing on the CPU: DEVICE=cpu WORLDS=16 MIN=0.05 EXTRA="stage.size=tiny" EVAL_EXTRA="num_rollouts=1"
 set -uo pipefail
-PHASE=${1:?phase: experts | distill | residual | bench | expert_ab}
+PHASE=${1:?phase: experts | distill | residual | teacher | students | bench | expert_ab}
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 MIN=${MIN:-6}
 DEVICE=${DEVICE:-cuda}; EXTRA=${EXTRA:-}; EVAL_EXTRA=${EVAL_EXTRA:-}   # EXTRA: distill / residual overrides
-EXPERT_EXTRA=${EXPERT_EXTRA:-}                                           # overrides of the experts phase
+EXPERT_EXTRA=${EXPERT_EXTRA:-}; TEACHER_EXTRA=${TEACHER_EXTRA:-}             # overrides of the experts / teacher phases
+SYNTH_EXTRA=${SYNTH_EXTRA:-}; CURATE_EXTRA=${CURATE_EXTRA:-}
 if [ "$DEVICE" != cpu ]; then bash .gpuB/install.sh > "$OUT/install.txt" 2>&1 || { cat "$OUT/install.txt"; exit 3; }; fi
 # GIT_PYTHON_REFRESH: the host has no git binary; rsl-rl imports GitPython for its code-state log
 export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warp-cache PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
@@ -88,6 +93,40 @@ residual)
     | sed 's/.* -> \(.*\) (.*/\1/')
   split -b 15M "$slim" "$OUT/$(basename "$slim").part-"   # rejoin: cat <name>.part-* > outputs/residual_full_slim/<name>
   tar czf "$OUT/residual_gpu.tgz" outputs/eval_res outputs/residual_*/{history.json,summary.json}
+  ;;
+teacher)
+  clip_folder
+  python3 -m omnixtreme.synth motions=shared_motions out=outputs/synth_gpu device=$DEVICE steps=${SYNTH_STEPS:-3000} \
+    num_clips=4 seconds=10 $SYNTH_EXTRA > outputs/synth.txt 2>&1 &
+  train stage=teacher reward=exbody2 motion=gpu_clips num_envs=${WORLDS:-8192} stage.max_iterations=100000 \
+    stage.max_minutes=$MIN stage.save_interval=100 run_name=teacher_gpu "+dr_overrides.motor_strength=[0.9,1.1]" \
+    ${RESUME:+resume=true} $TEACHER_EXTRA > outputs/teacher.txt 2>&1
+  wait
+  for f in outputs/{teacher,synth}.txt; do echo "== $f"; log 6 < "$f"; done | tee "$OUT/teacher_logs.txt"
+  tar czf "$OUT/teacher_gpu.tgz" outputs/teacher_gpu/{history.json,summary.json,.hydra} outputs/synth_gpu/report.* \
+    $(ls outputs/teacher_gpu/model_*.pt | sort -V | tail -1)
+  ;;
+students)
+  clip_folder
+  common=(stage.teacher=outputs/teacher_gpu reward=exbody2 motion=gpu_clips num_envs=${WORLDS:-2048}
+          stage.max_iterations=100000 stage.max_minutes=$MIN stage.buffer_size=1000000 stage.batch_size=4096
+          stage.gradient_steps=32 stage.beta_decay_iterations=30 stage.save_interval=100 $EXTRA)
+  train stage=student "${common[@]}" stage.history_length=10 run_name=student_h10 > outputs/student_h10.txt 2>&1 &
+  train stage=student "${common[@]}" stage.history_length=10 stage.dagger=false run_name=student_h10_bc \
+    > outputs/student_h10_bc.txt 2>&1 &
+  train stage=student "${common[@]}" stage.history_length=0 run_name=student_h0 > outputs/student_h0.txt 2>&1 &
+  train stage=student "${common[@]}" stage.history_length=25 run_name=student_h25 > outputs/student_h25.txt 2>&1 &
+  wait
+  for r in teacher_gpu student_h10 student_h10_bc student_h0 student_h25; do
+    evaluate checkpoint=outputs/$r exbody2_metrics=true out=outputs/eval_exb/$r > outputs/evalexb_$r.txt 2>&1 &
+  done
+  python3 -m omnixtreme.curate motions=shared_motions policy=outputs/teacher_gpu heldout=none device=$DEVICE \
+    out=outputs/curate_gpu $CURATE_EXTRA > outputs/curate.txt 2>&1 &
+  wait
+  for f in outputs/student_*.txt outputs/evalexb_*.txt outputs/curate.txt; do echo "== $f"; log 6 < "$f"; done \
+    | tee "$OUT/students_logs.txt"
+  tar czf "$OUT/students_gpu.tgz" outputs/eval_exb outputs/student_*/{history.json,summary.json} \
+    outputs/curate_gpu/{manifest.json,report.json,report.md} $(ls outputs/curate_gpu/*.png 2>/dev/null)
   ;;
 expert_ab)
   clip_folder

@@ -4,6 +4,7 @@
     python tools/gpu_results.py distill  <root> --device "<card>"
     python tools/gpu_results.py residual <root> --device "<card>"
     python tools/gpu_results.py expert_ab <root> --device "<card>"   # reads $OUT/expert_ab_variants.txt too
+    python tools/gpu_results.py exbody2  <root> --device "<card>"   # teacher + students phases
 
 Only reads what the runs wrote (history.json, summary.json, eval.json); every number in the tables is one of
 those. Each JSON carries the commands that reproduce it (tools/gpu_pipeline.sh phases) and the device.
@@ -230,6 +231,59 @@ def residual(root: Path, device: str) -> tuple[dict, str]:
     return result, "\n".join(md) + "\n"
 
 
+EXB_KEYS = ("e_vel_m_per_s", "mpkpe_m", "mpkpe_upper_m", "mpkpe_lower_m", "e_dof_rad", "e_dof_upper_rad",
+            "e_dof_lower_rad")
+
+
+def exbody2(root: Path, device: str, notes: str = "") -> tuple[dict, str]:
+    """ExBody2 evidence: teacher vs students (DAgger or not, history H), curation scores, CVAE quality."""
+    out = root / "outputs"
+    runs = [("teacher (privileged PPO)", "teacher_gpu"), ("student H=10, DAgger", "student_h10"),
+            ("student H=10, no DAgger (BC)", "student_h10_bc"), ("student H=0, DAgger", "student_h0"),
+            ("student H=25, DAgger", "student_h25")]
+    rows = []
+    for label, name in runs:
+        ev_path = out / "eval_exb" / name / "eval.json"
+        if not ev_path.exists():
+            continue
+        ev = _load(ev_path)
+        summary = _load(out / name / "summary.json") if (out / name / "summary.json").exists() else {}
+        exb = ev.get("exbody2") or {}
+        rows.append({"policy": label, "run": name, **_metrics(ev["aggregate"]),
+                     **{k: exb.get(k) for k in EXB_KEYS},
+                     "training": {k: summary.get(k) for k in ("iterations", "wall_s", "ppo_env_steps_per_s",
+                                                              "history_length", "dagger", "loss_last")}})
+    result = {"what": "ExBody2 on the same stack: teacher vs students, curation of shared_motions, CVAE synthesis",
+              "device": device, "notes": notes,
+              "commands": {"teacher": PIPELINE.format(phase="teacher"), "students": PIPELINE.format(phase="students")},
+              "policies": rows}
+    md = [f"# ExBody2 ({device})", "", f"Reproduce: `{result['commands']['teacher']}`, then "
+          f"`{result['commands']['students']}`.", "", *([notes, ""] if notes else [])]
+    if rows:
+        ev0 = _load(out / "eval_exb" / rows[0]["run"] / "eval.json")
+        md += [f"Eval: {_settings_line(ev0)}; ExBody2 metrics: E_vel root velocity error, MPKPE keypoints in the "
+               "root frame, E_dof joint angles (upper / lower body).", "",
+               "| policy | MPJPE [mm] | success [%] | E_vel [m/s] | MPKPE [m] (upper / lower) | E_dof [rad] "
+               "(upper / lower) | iterations |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for r in rows:
+            md.append(f"| {r['policy']} | {_fmt(r['mpjpe_mm'])} | {_fmt(r['success'], 1, 100.0)} | "
+                      f"{_fmt(r['e_vel_m_per_s'], 3)} | {_fmt(r['mpkpe_m'], 3)} ({_fmt(r['mpkpe_upper_m'], 3)} / "
+                      f"{_fmt(r['mpkpe_lower_m'], 3)}) | {_fmt(r['e_dof_rad'], 3)} ({_fmt(r['e_dof_upper_rad'], 3)} / "
+                      f"{_fmt(r['e_dof_lower_rad'], 3)}) | {r['training']['iterations'] or '—'} |")
+    curate = out / "curate_gpu" / "report.json"
+    if curate.exists():
+        result["curation"] = _load(curate)
+        md += ["", "## Curation (`python -m omnixtreme.curate motions=shared_motions policy=outputs/teacher_gpu "
+               "heldout=none`)", "", (out / "curate_gpu" / "report.md").read_text().strip()]
+    synth = out / "synth_gpu" / "report.json"
+    if synth.exists():
+        result["synthesis"] = _load(synth)
+        md += ["", "## CVAE motion synthesis (`python -m omnixtreme.synth motions=shared_motions`)", "",
+               (out / "synth_gpu" / "report.md").read_text().strip() if (out / "synth_gpu" / "report.md").exists()
+               else "```\n" + json.dumps(result["synthesis"], indent=1)[:3000] + "\n```"]
+    return result, "\n".join(md) + "\n"
+
+
 def plot_ab_curves(root: Path, runs: dict, out: Path) -> Path:
     """Training body error and mean episode length against each run's own wall-clock (one curve per run)."""
     import matplotlib
@@ -293,7 +347,7 @@ def expert_ab(root: Path, device: str) -> tuple[dict, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("phase", choices=("experts", "distill", "residual", "expert_ab"))
+    parser.add_argument("phase", choices=("experts", "distill", "residual", "expert_ab", "exbody2"))
     parser.add_argument("root", type=Path, help="folder holding the unpacked outputs/")
     parser.add_argument("--device", required=True, help="the card the runs used, e.g. 'NVIDIA H200'")
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
@@ -309,7 +363,8 @@ def main() -> None:
         result, md = experts(args.root, args.device, args.eval_json, args.notes)
     else:
         result, md = ({"distill": partial(distill, notes=args.notes), "residual": residual,
-                       "expert_ab": expert_ab}[args.phase](args.root, args.device))
+                       "expert_ab": expert_ab, "exbody2": partial(exbody2, notes=args.notes)}[args.phase]
+                      (args.root, args.device))
     args.out.mkdir(parents=True, exist_ok=True)
     if "_ab_plot" in result:
         plot_ab_curves(*result.pop("_ab_plot"), args.out / "expert_ab_curves.png")

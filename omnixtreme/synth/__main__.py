@@ -139,7 +139,7 @@ def run(cfg: SynthConfig) -> dict:
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
         if step % max(cfg.steps // 20, 1) == 0 or step == cfg.steps - 1:
-            losses.append({"step": step, "loss": float(loss), **parts})
+            losses.append({"step": step, "loss": float(loss.detach()), **parts})
     model.eval()
     train_rec = reconstruction_errors(model, past[:4096].to(dev), fut[:4096].to(dev))
     held_rec = None

@@ -1,0 +1,62 @@
+"""tools/gpu_results.py renders the GPU runs' own numbers into the docs tables (fake run outputs here)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SETTINGS = {"window_s": 10.0, "num_rollouts": 10, "dr_preset": "moderate", "obs_noise": True, "actuator": "ideal_pd"}
+
+
+def _eval(path: Path, mpjpe: float, success: float, exbody2: dict | None = None) -> None:
+    row = {"mpjpe_mm": mpjpe, "dvel_mm_per_frame": 10.0, "dacc_mm_per_frame2": 3.0, "success": success}
+    data = {"settings": SETTINGS, "clips": [{"clip": "walk__a", "duration_s": 12.0, "rollouts": 10, **row}],
+            "aggregate": {**row, "median_mpjpe_mm": mpjpe, "clips": 1, "rollouts": 10}}
+    if exbody2:
+        data["exbody2"] = exbody2
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "eval.json").write_text(json.dumps(data))
+
+
+def _run(*args) -> str:
+    result = subprocess.run([sys.executable, "tools/gpu_results.py", *map(str, args)], cwd=ROOT, capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout
+
+
+def test_experts_table_uses_the_runs_numbers_and_a_merged_history(tmp_path):
+    run = tmp_path / "outputs" / "expert_gpu"
+    run.mkdir(parents=True)
+    (run / "summary.json").write_text(json.dumps({
+        "iterations": 3, "wall_s": 2.0, "max_minutes": 1, "ppo_env_steps_per_s": 123456.0,
+        "time_to_mpjpe_s": {"all": {"50": None, "40": None}, "walk__a": {"50": 77.0, "40": None}},
+        "final_per_clip_mpjpe_mm": {"walk__a": 48.0}}))
+    rows = [{"iteration": 0, "wall_s": 1.0, "mpjpe_mm": 90.0, "episode_length": 20.0, "env_steps_per_s": 1.0},
+            {"iteration": 1, "wall_s": 9.0, "mpjpe_mm": 60.0, "episode_length": 30.0, "env_steps_per_s": 1.0,
+             "collect_env_steps_per_s": 345678.0, "per_clip_mpjpe_mm": {"walk__a": 60.0}},
+            {"iteration": 2, "wall_s": 12.5, "mpjpe_mm": 48.0, "episode_length": 40.0, "env_steps_per_s": 1.0,
+             "collect_env_steps_per_s": 345678.0, "per_clip_mpjpe_mm": {"walk__a": 48.0}}]
+    (run / "history.json").write_text(json.dumps({"summary": {}, "iterations": rows, "merged_from": "test"}))
+    _eval(tmp_path / "outputs" / "eval" / "experts", 47.5, 0.9)
+    md = _run("experts", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs")
+    assert "| walk__a | 47.5 |" in md and "90.0 |" in md and "| 77 |" in md
+    assert "in 12 s wall-clock" in md  # the merged history's clock, not the resumed call's 2 s
+    data = json.loads((tmp_path / "docs" / "experts.json").read_text())
+    assert data["training"]["collect_env_steps_per_s_median"] == 345678.0
+    assert (tmp_path / "docs" / "experts_curves.png").stat().st_size > 1000
+
+
+def test_exbody2_table_rows_per_policy(tmp_path):
+    out = tmp_path / "outputs"
+    exb = {"e_vel_m_per_s": 0.321, "mpkpe_m": 0.055, "mpkpe_upper_m": 0.06, "mpkpe_lower_m": 0.05,
+           "e_dof_rad": 0.123, "e_dof_upper_rad": 0.1, "e_dof_lower_rad": 0.15}
+    for i, run in enumerate(("teacher_gpu", "student_h10", "student_h0")):
+        _eval(out / "eval_exb" / run, 50.0 + i, 0.5, exb)
+        (out / run).mkdir(parents=True)
+        (out / run / "summary.json").write_text(json.dumps({"iterations": 10 + i}))
+    md = _run("exbody2", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs")
+    assert "| teacher (privileged PPO) | 50.0 | 50.0 | 0.321 |" in md
+    assert "| student H=0, DAgger | 52.0 |" in md and "| 12 |" in md
+    assert "no DAgger" not in md  # runs that did not happen get no row
