@@ -379,7 +379,10 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                "found_joints": top["joints"] if top else [], "ci": top["ci"] if top else {},
                "all_effects": [(e["effect"], e["params"]) for e in rep["effects"]],
                "improvement": rep["fit"]["improvement"], "runtime_s": runtime, "recording": str(path),
-               "redraws": redraws, "trace_over_noise": trace}
+               "redraws": redraws, "trace_over_noise": trace,
+               "improvement_above_floor": diag.scores.get("heldout_excess_gain", 0.0),
+               "improvement_moved_dofs": diag.scores.get("heldout_gain_moved_dofs", 0.0),
+               "moved_dofs": diag.scores.get("moved_dofs", [])}
         if kind in FLOATING_EFFECTS:
             row["effect_ok"] = row["named"] == kind
             row["joints_ok"] = row["effect_ok"] and not top["joints"] and (
@@ -402,10 +405,12 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         "truth_in_95ci": mean([r["truth_in_ci"] for r in eff if "truth_in_ci" in r]),
         "median_heldout_improvement": float(np.median([r["improvement"] for r in eff])) if eff else None,
         "cases_heldout_improvement_ge_0.5": mean([r["improvement"] >= 0.5 for r in eff]),
-        "median_heldout_improvement_effect_joints": (float(np.median([r["improvement_effect_joints"] for r in eff]))
-                                                     if eff and "improvement_effect_joints" in eff[0] else None),
-        "cases_effect_joints_improvement_ge_0.5": (mean([r["improvement_effect_joints"] >= 0.5 for r in eff])
-                                                   if eff and "improvement_effect_joints" in eff[0] else None),
+        "median_heldout_improvement_above_floor": (float(np.median([r["improvement_above_floor"] for r in eff]))
+                                                   if eff else None),
+        "cases_above_floor_improvement_ge_0.5": mean([r["improvement_above_floor"] >= 0.5 for r in eff]),
+        "median_heldout_improvement_moved_dofs": (float(np.median([r["improvement_moved_dofs"] for r in eff]))
+                                                  if eff else None),
+        "cases_moved_dofs_improvement_ge_0.5": mean([r["improvement_moved_dofs"] >= 0.5 for r in eff]),
         "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
         "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
         "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
@@ -422,9 +427,11 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
 
 FLOATING_GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_param_rel_error": "<= 0.2",
                   "median_heldout_improvement": ">= 0.5 (whole robot)", "cases_heldout_improvement_ge_0.5": "(read per case)",
-         "median_heldout_improvement_effect_joints": ">= 0.5 (on the effect's joints)",
-         "cases_effect_joints_improvement_ge_0.5": "(read per case)",
-         "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
+                  "median_heldout_improvement_above_floor": ">= 0.5 (share of the residual above the noise floor)",
+                  "cases_above_floor_improvement_ge_0.5": "(read per case)",
+                  "median_heldout_improvement_moved_dofs": ">= 0.5 (on the DOFs the identified effect moves)",
+                  "cases_moved_dofs_improvement_ge_0.5": "(read per case)",
+                  "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
 
 
 def write_floating_docs(result: dict, docs: Path | None = None) -> None:
@@ -443,11 +450,14 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
              "| metric | value | goal |", "|---|---|---|"]
     lines += [f"| {k} | {fmt(v)} | {FLOATING_GOALS.get(k, '')} |" for k, v in result["summary"].items()]
     lines += ["", "| case | concealed | truth | named | estimate | 95 % interval | verdict | rel. error | held-out gain "
-              "| runtime s | redraws |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| above floor | moved DOFs | runtime s | redraws |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["cases"]:
         truth = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["params"].items())
         est = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["found_params"].items())
         ci = ", ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in r["ci"].values())
         lines.append(f"| {r['case']} | {r['concealed']} | {truth} | {r['named']} | {est} | {ci} | {r['verdict']} "
-                     f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")
+                     f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r.get('improvement_above_floor', 0):.2f} "
+                     f"| {r.get('improvement_moved_dofs', 0):.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")
+    if result.get("notes"):
+        lines += ["", "## Notes (this run, from the case reports)", ""] + [f"- {n}" for n in result["notes"]]
     (docs / "mismatch_floating.md").write_text("\n".join(lines) + "\n")

@@ -90,6 +90,8 @@ class Diagnosis:
     """The torque-space screening's claims (signatures.JointClaim), with their alternatives."""
     torque_chi2: np.ndarray | None = None
     """Per joint chi-square per tick of the one-tick torque residual against the nominal plant (1 = noise)."""
+    scores: dict = field(default_factory=dict)
+    """Extra held-out scores of a floating-base diagnosis (not in report.json; the benchmark reads them)."""
 
 
 def _rmse(x, axes=(0, 1)):

@@ -265,8 +265,10 @@ class FloatingReplayer:
     q = (base position [m], base rotation vector relative to the window's measured start orientation [rad],
     joint positions), qd = (base linear velocity (world), angular velocity (body), joint velocities)."""
 
-    def __init__(self, plant: FloatingPlant, rec: Recording, cfg: ReplayConfig | None = None):
+    def __init__(self, plant: FloatingPlant, rec: Recording, cfg: ReplayConfig | None = None, estimate: bool = False):
         check_floating(rec)
+        self.estimate = estimate
+        """Reset windows to the foot-consistent base state (`foot_consistent_states`) instead of the raw one."""
         self.plant, self.rec, self.cfg = plant, rec, cfg or ReplayConfig()
         self.W = max(1, int(round(self.cfg.window_s / rec.control_dt)))
         self.starts = window_starts(rec, self.W)
@@ -281,7 +283,8 @@ class FloatingReplayer:
         qpos[:, b:b + 3], qpos[:, b + 3:b + 7], qpos[:, plant.qpos_ids] = rec.get("base_pos"), quat, rec.q
         qvel[:, bd:bd + 3], qvel[:, bd + 3:bd + 6], qvel[:, plant.dof_ids] = (rec.get("base_linvel"),
                                                                              rec.get("base_angvel"), rec.qd)
-        self.qpos, self.qvel = qpos, qvel
+        self.raw_qpos, self.raw_qvel = qpos, qvel
+        self.qpos, self.qvel = self.estimated(qpos, qvel) if estimate else (qpos, qvel)
         self._data = mujoco.MjData(m)
         idx = self.starts[:, None] + np.arange(1, self.W + 1)[None]
         self.idx = idx
@@ -294,6 +297,20 @@ class FloatingReplayer:
         p, b = self.plant, self.plant.base_qpos
         rot = quat_log(quat_mul(quat_conj(ref_quat)[:, None], qpos[..., b + 3:b + 7]))
         return np.concatenate([qpos[..., b:b + 3], rot, qpos[..., p.qpos_ids]], -1)
+
+    def estimated(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return foot_consistent_states(self.plant, qpos, qvel, self.rec.control_dt)
+
+    def twin_starts(self, windows: np.ndarray, noise: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Window start states of a twin whose raw measurements carry extra sensor noise ({group: (T, width)}),
+        passed through the same state estimate as the recording."""
+        qpos, qvel = self.raw_qpos.copy(), self.raw_qvel.copy()
+        for g, z in noise.items():
+            perturb(self.plant, qpos, qvel, g, z)
+        if self.estimate:
+            qpos, qvel = self.estimated(qpos, qvel)
+        k0 = self.starts[windows]
+        return qpos[k0], qvel[k0]
 
     def start_states(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         k0 = self.starts[windows]
@@ -365,3 +382,115 @@ def group_columns(group: str, J: int) -> tuple[str, np.ndarray]:
     return {"q": ("q", 6 + np.arange(J)), "qd": ("qd", 6 + np.arange(J)), "base_pos": ("q", np.arange(3)),
             "base_rot": ("q", np.arange(3, 6)), "base_linvel": ("qd", np.arange(3)),
             "base_angvel": ("qd", np.arange(3, 6))}[group]
+
+
+# ------------------------------------------------------------------ base state from the feet (leg odometry)
+STATE_WINDOW = 9
+"""Savitzky-Golay window [ticks] of the foot-pose smoother (`foot_consistent_states`)."""
+STATE_ORDER = 2
+
+
+def _sg(x: np.ndarray, window: int, order: int, deriv: int = 0, dt: float = 1.0) -> np.ndarray:
+    from scipy.signal import savgol_filter
+
+    w = min(window, len(x) - (1 - len(x) % 2))
+    return savgol_filter(x, w, min(order, w - 1), deriv=deriv, delta=dt, axis=0, mode="interp")
+
+
+def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndarray, dt: float,
+                           window: int = STATE_WINDOW, order: int = STATE_ORDER, velocity: str = "measured",
+                           vel_window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Base pose and twist re-estimated from the feet (full states (T, nq), (T, nv) -> same, joints untouched).
+
+    A standing robot's feet move slowly and smoothly, so their world poses (measured base pose composed with
+    the leg kinematics of the measured joints) are smoothed over time (scipy Savitzky-Golay, derivative for the
+    foot twist); the base pose is then the one that puts each foot at its smoothed pose given the measured
+    joints (the two feet's estimates averaged) and the base twist the least-squares solution of the feet's
+    smoothed twists given the measured joint velocities. A reset to the raw motion-capture pose puts the feet
+    0.1-0.3 mm into or above the floor (base orientation noise times the foot's length), which the stiff
+    contact answers with forces larger than any payload's; this estimate keeps the feet where they are."""
+    m = plant.model
+    data = mujoco.MjData(m)
+    feet = [m.body(n).id for n in plant.robot.foot_bodies]
+    T, F = len(qpos), len(feet)
+    b, bd = plant.base_qpos, plant.base_dof
+    fpos, fquat, ftwist = np.empty((T, F, 3)), np.empty((T, F, 4)), np.empty((T, F, 6))
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    for k in range(T):
+        data.qpos[:] = qpos[k]
+        mujoco.mj_kinematics(m, data)
+        fpos[k], fquat[k] = data.xpos[feet], data.xquat[feet]
+        if velocity == "measured":
+            mujoco.mj_comPos(m, data)
+            for f, body in enumerate(feet):
+                mujoco.mj_jacBody(m, data, jacp, jacr, body)
+                ftwist[k, f] = np.concatenate([jacp @ qvel[k], jacr @ qvel[k]])
+    bq = qpos[:, b + 3:b + 7] / np.linalg.norm(qpos[:, b + 3:b + 7], axis=1, keepdims=True)
+    rel_q = quat_mul(quat_conj(bq)[:, None], fquat)  # foot in the base frame (joints only)
+    rel_p = _rotate(quat_conj(bq)[:, None], fpos - qpos[:, None, b:b + 3])
+    # smooth the feet: positions, and quaternions made sign-continuous (their derivative gives the angular velocity)
+    sign = np.sign(np.sum(fquat[1:] * fquat[:-1], -1))
+    sign = np.concatenate([np.ones((1, F)), np.cumprod(np.where(sign == 0, 1, sign), 0)])
+    fq = fquat * sign[..., None]
+    p_s, v_s = _sg(fpos, window, order), _sg(fpos, window, order, 1, dt)
+    q_s, qdot = _sg(fq, window, order), _sg(fq, window, order, 1, dt)
+    q_s /= np.linalg.norm(q_s, axis=-1, keepdims=True)
+    w_s = 2 * quat_mul(qdot, quat_conj(q_s))[..., 1:]  # world-frame angular velocity of each foot
+    if velocity == "measured":
+        tw = _sg(ftwist, vel_window or window, order)
+        v_s, w_s = tw[..., :3], tw[..., 3:]
+    # base pose from each foot, averaged
+    base_q = quat_mul(q_s, quat_conj(rel_q))
+    base_q *= np.sign(np.sum(base_q * base_q[:, :1], -1, keepdims=True) + 1e-300)
+    base_q = base_q.mean(1)
+    base_q /= np.linalg.norm(base_q, axis=-1, keepdims=True)
+    base_p = (p_s - _rotate(quat_mul(q_s, quat_conj(rel_q)), rel_p)).mean(1)
+    out_p, out_v = qpos.copy(), qvel.copy()
+    out_p[:, b:b + 3], out_p[:, b + 3:b + 7] = base_p, base_q
+    if velocity == "raw":
+        return out_p, out_v
+    base_cols = bd + np.arange(6)
+    joint_cols = np.setdiff1d(np.arange(m.nv), base_cols)
+    for k in range(T):
+        data.qpos[:] = out_p[k]
+        mujoco.mj_kinematics(m, data)
+        mujoco.mj_comPos(m, data)
+        A, y = [], []
+        for f, body in enumerate(feet):
+            mujoco.mj_jacBody(m, data, jacp, jacr, body)
+            jac = np.vstack([jacp, jacr])
+            A.append(jac[:, base_cols])
+            y.append(np.concatenate([v_s[k, f], w_s[k, f]]) - jac[:, joint_cols] @ qvel[k, joint_cols])
+        out_v[k, base_cols] = np.linalg.lstsq(np.vstack(A), np.concatenate(y), rcond=None)[0]
+    return out_p, out_v
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4) (broadcasting)."""
+    qv = np.concatenate([np.zeros(v.shape[:-1] + (1,)), v], -1)
+    return quat_mul(quat_mul(q, qv), quat_conj(q))[..., 1:]
+
+
+HF_WINDOW, HF_ORDER = 7, 3
+"""Local cubic over 7 ticks: what it leaves of a signal is its sensor noise (`hf_noise`)."""
+
+
+def hf_noise(rec: Recording, window: int = HF_WINDOW, order: int = HF_ORDER) -> dict[str, float]:
+    """Sensor noise std of every group (NOISE_GROUPS) from the recording's own high-frequency content: the
+    residual of a local polynomial (scipy Savitzky-Golay) keeps (1 - h0) of white noise's variance (h0 the
+    filter's centre weight) and almost nothing of the slow standing motion; the median of the squared residuals
+    over all of a group's columns (/0.455, the median of a chi-square with one degree of freedom) is robust to
+    the few contact events."""
+    from scipy.signal import savgol_coeffs
+
+    h0 = float(savgol_coeffs(window, order)[window // 2])
+    quat = rec.get("base_quat") / np.linalg.norm(rec.get("base_quat"), axis=1, keepdims=True)
+    signals = {"q": rec.q, "qd": rec.qd, "base_pos": rec.get("base_pos"),
+               "base_rot": quat_log(quat_mul(quat_conj(quat[:1]), quat)), "base_linvel": rec.get("base_linvel"),
+               "base_angvel": rec.get("base_angvel")}
+    out = {}
+    for g in NOISE_GROUPS:
+        x = signals[g]
+        r = (x - _sg(x, window, order))[window // 2: len(x) - window // 2]
+        out[g] = float(np.sqrt(np.median(r ** 2) / 0.4549 / (1 - h0)))
+    return out

@@ -40,7 +40,7 @@ from omnixtreme.mismatch.baseline import classic_fingerprints, localize
 from omnixtreme.mismatch.effects import make_effect
 from omnixtreme.mismatch.fit import joint_costs, n_eff
 from omnixtreme.mismatch.floating import (MASS_BODIES, NOISE_GROUPS, UNIT_NOISE, FloatingPlant, FloatingReplayer,
-                                          check_floating, group_width, joints_only, perturb)
+                                          check_floating, group_width, hf_noise, joints_only, perturb)
 from omnixtreme.mismatch.recording import Recording
 from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult
 
@@ -59,6 +59,8 @@ class WholeBodyClaim:
     body: str | None = None
     ci: tuple[float, float] | None = None
     tick_dbic: float = 0.0
+    cost: float = 0.0
+    """Training windows' replay cost (floor units) of the fit."""
 
     @property
     def param(self) -> str:
@@ -101,7 +103,7 @@ def _robust_variances(obs: np.ndarray, coef: np.ndarray) -> np.ndarray:
 class OneTick:
     """One-tick predictions of a floating recording with its noise model (see the module docstring)."""
 
-    def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0):
+    def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0, var: dict | None = None):
         self.plant, self.rec = plant, rec
         self.rp = FloatingReplayer(plant, rec, ReplayConfig(rec.control_dt))
         n = len(self.rp.starts)
@@ -125,7 +127,8 @@ class OneTick:
             stat, c = cols[g]
             coef[0 if stat == "q" else 1, k, c] += UNIT_NOISE[g] ** 2  # the end state's own measurement noise
         obs = np.stack([np.mean((p0 - p_meas) ** 2, 0), np.mean((v0 - self.v_meas) ** 2, 0)])
-        scale = _robust_variances(obs, coef)
+        scale = (_robust_variances(obs, coef) if var is None
+                 else np.array([var[g] / UNIT_NOISE[g] ** 2 for g in NOISE_GROUPS]))
         self.var = {g: float(scale[k] * UNIT_NOISE[g] ** 2) for k, g in enumerate(NOISE_GROUPS)}
         self.coef = coef
         self.sigma = np.sqrt(np.maximum(np.einsum("kd,k->d", coef[1], scale), 1e-30))
@@ -211,7 +214,7 @@ def _interval(ot: OneTick, claims: list[WholeBodyClaim], i: int, held: np.ndarra
     plant, robot, c = ot.plant, ot.plant.robot, claims[i]
     effects = [k.make(robot) for k in claims]
     lo, hi = c.bounds(plant)
-    h = 1e-2 if c.effect == "mass_offset" else 5e-3
+    h = (2e-2 * max(1.0, abs(c.value)) if replay is not None else 1e-2) if c.effect == "mass_offset" else 5e-3
     h = h if c.value + h <= hi else -h
     if replay is None:
         resid = lambda effs: ot.residual(effs, held)  # noqa: E731
@@ -253,6 +256,63 @@ def _floor(rp: FloatingReplayer, ot: OneTick, effects, pred: ReplayResult, seed:
     return np.sqrt(np.maximum(total, 1e-30))
 
 
+def _twin_floor(rp: FloatingReplayer, var: dict, effects, pred: ReplayResult, seed: int = 1) -> np.ndarray:
+    """Per-DOF replay RMSE (35,) of twins of every window: the raw measurements plus sensor noise of one group
+    at a time (unit level, scaled to the calibrated variance), passed through the same state estimate, replayed
+    with `effects` against their own noise-free prediction `pred`, plus the compared measurement's own noise."""
+    rng = np.random.default_rng(seed)
+    J, T = rp.rec.q.shape[1], rp.rec.num_ticks
+    windows = np.arange(len(rp.starts))
+    total = np.zeros(35)
+    own = {"q": 6 + np.arange(J), "base_pos": np.arange(3), "base_rot": np.arange(3, 6)}
+    for g in NOISE_GROUPS:
+        start = rp.twin_starts(windows, {g: rng.normal(0, UNIT_NOISE[g], (T, group_width(g, J)))})
+        ms = np.mean((rp.run(effects, windows, start).q_pred - pred.q_pred) ** 2, (0, 1))
+        if g in own:
+            ms[own[g]] += UNIT_NOISE[g] ** 2
+        total += ms * var[g] / UNIT_NOISE[g] ** 2
+    return np.sqrt(np.maximum(total, 1e-30))
+
+
+def _replay_cost(rp, robot, claims, windows, floor, cache=None) -> float:
+    key = (tuple((c.effect, c.body, round(c.value, 9)) for c in claims), tuple(windows))
+    if cache is not None and key in cache:
+        return cache[key]
+    v = float(np.sum(joint_costs(rp.run([c.make(robot) for c in claims], windows), floor)))
+    if cache is not None:
+        cache[key] = v
+    return v
+
+
+MASS_GRID = (-0.3, 0.0, 0.05, 0.12, 0.25, 0.45, 0.7, 1.0)
+"""Screening grid of delta_kg as fractions of the body's upper bound (refined by scipy minimize_scalar)."""
+
+
+def _fit_mass_replay(rp, plant, base_claims, train, floor) -> list[WholeBodyClaim]:
+    """delta_kg on every candidate body, fitted on the training windows' replay (grid, then scipy bounded
+    minimize_scalar between the best grid point's neighbours). A payload shows as a slow sag of the legs and the
+    waist that one tick from a noisy measured start cannot resolve (contact forces from the start-state noise
+    dwarf it) but a window's replay accumulates. Returns one claim per body, best (lowest cost) first, each with
+    its cost in `tick_dbic`'s place replaced by the replay cost (attribute `cost`)."""
+    robot = plant.robot
+    out = []
+    for body in MASS_BODIES:
+        c = WholeBodyClaim("mass_offset", 0.0, body)
+        lo, hi = c.bounds(plant)
+        f = lambda d, c=c: _replay_cost(rp, robot, base_claims + [WholeBodyClaim("mass_offset", float(d), c.body)],  # noqa: E731
+                                        train, floor)
+        grid = np.clip(np.array(MASS_GRID) * hi, lo, hi)
+        vals = np.array([f(d) for d in grid])
+        i = int(np.argmin(vals))
+        a = grid[i - 1] if i > 0 else lo
+        b = grid[i + 1] if i + 1 < len(grid) else hi
+        sol = minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 2e-3 * max(hi, 1.0), "maxiter": 12})
+        c.value, c.cost = (float(sol.x), float(sol.fun)) if sol.fun < vals[i] else (float(grid[i]), float(vals[i]))
+        out.append(c)
+    out.sort(key=lambda c: c.cost)
+    return out
+
+
 def _take(res: ReplayResult, windows) -> ReplayResult:
     return ReplayResult(res.q_pred[windows], res.qd_pred[windows], res.q_meas[windows], res.qd_meas[windows])
 
@@ -261,7 +321,7 @@ def _rmse(x, axes=(0, 1)):
     return np.sqrt(np.mean(x ** 2, axis=axes))
 
 
-def _replay_test(rp, claims_with, claims_without, robot, train, held, floor, cache):
+def _replay_test(rp, claims_with, claims_without, robot, train, held, floor, cache, extra=False):
     """Whole-body training BIC of the window replay (with - without) and the held-out gain of adding a claim."""
     def run(claims):
         key = tuple((c.effect, c.body, round(c.value, 9)) for c in claims)
@@ -274,7 +334,21 @@ def _replay_test(rp, claims_with, claims_without, robot, train, held, floor, cac
     n = n_eff(len(train))
     dbic = float(n * np.sum(np.log(c_tr / w_tr)) + (len(claims_with) - len(claims_without)) * np.log(n))
     gain = float(1 - np.sqrt(np.sum(c_he) / np.sum(w_he)))
-    return dbic, gain, full, less
+    if not extra:
+        return dbic, gain, full, less
+    nh = n_eff(len(held))
+    held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + (len(claims_with) - len(claims_without)) * np.log(nh))
+    return dbic, gain, full, less, held_dbic, excess_gain(c_he, w_he)
+
+
+def excess_gain(after: np.ndarray, before: np.ndarray) -> float:
+    """Share of the held-out replay residual above the sensor-noise floor that a model removes: per-DOF costs in
+    floor units (1 = what sensor noise alone leaves), 1 - sqrt(sum(after - 1)+ / sum(before - 1)+). On a standing
+    robot the 0.4-s replay residual is mostly start-state noise grown through the unstable stance, which no
+    model can remove; this is the part a model can."""
+    b = float(np.sum(np.maximum(before - 1.0, 0.0)))
+    a = float(np.sum(np.maximum(after - 1.0, 0.0)))
+    return 0.0 if b <= 0 else float(1 - np.sqrt(a / b))
 
 
 def diagnose_floating(plant, rec: Recording, cfg):
@@ -285,18 +359,14 @@ def diagnose_floating(plant, rec: Recording, cfg):
     fp = plant.floating_twin()
     robot, names = fp.robot, rec.joint_names
     dof_names = fp.dof_names()
-    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s))
+    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s), estimate=True)
     nwin = len(rp.starts)
     held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
     train = np.setdiff1d(np.arange(nwin), held)
     base = rp.run()
-    ot = OneTick(fp, rec)
-    floor = _floor(rp, ot, [], base)
-    window_of = np.full(ot.n, -1)
-    for w, k0 in enumerate(rp.starts):
-        window_of[k0:k0 + rp.W] = w
-    train_ticks = np.flatnonzero(np.isin(window_of, train))
-    held_ticks = np.flatnonzero(np.isin(window_of, held))
+    var = {g: s ** 2 for g, s in hf_noise(rec).items()}
+    ot = OneTick(fp, rec, var=var)
+    floor = _twin_floor(rp, var, [], base)
     bj = joints_only(base)
     base_j, held_before = _rmse(bj.res_q), float(_rmse(bj.res_q[held], None))
     report = {
@@ -307,50 +377,60 @@ def diagnose_floating(plant, rec: Recording, cfg):
         "fit": {"heldout_rmse_before": held_before, "heldout_rmse_after": held_before, "improvement": 0.0},
     }
     J = len(names)
-    noise = {"q_std": np.full(J, np.sqrt(ot.var["q"])), "qd_std": np.full(J, np.sqrt(ot.var["qd"]))}
+    noise = {"q_std": np.full(J, np.sqrt(var["q"])), "qd_std": np.full(J, np.sqrt(var["qd"]))}
     diag = Diagnosis(report=report, baseline=bj, after=bj, floor=floor[6:], floor_after=floor[6:], noise=noise,
                      fingerprints=classic_fingerprints(rec, bj))
     r0 = ot.residual([], np.arange(ot.n))
     diag.torque_chi2 = np.mean(r0 ** 2, 0)[6:]
-    diag.notes.append("floating base: whole-body effects (mass_offset, ground_friction) fitted; calibrated base noise "
-                      + ", ".join(f"{g} {np.sqrt(ot.var[g]):.2e}" for g in NOISE_GROUPS[2:]))
-    logm = np.log(len(train_ticks))
+    diag.notes.append("floating base: whole-body effects (mass_offset, ground_friction) fitted on foot-consistent "
+                      "window replays; sensor noise from the recording's high-frequency content: "
+                      + ", ".join(f"{g} {np.sqrt(var[g]):.2e}" for g in NOISE_GROUPS))
     claims: list[WholeBodyClaim] = []
     cache: dict = {}
     for _ in range(len(FAMILIES)):
-        base_eff = [c.make(robot) for c in claims]
-        chi_base = ot.chi2(base_eff, train_ticks)
+        base_cost = _replay_cost(rp, robot, claims, train, floor)
         options = []
         for fam in FAMILIES:
             if any(c.effect == fam for c in claims):
                 continue
-            c = (_fit_mass(ot, base_eff, train_ticks) if fam == "mass_offset"
-                 else _fit_friction(ot, base_eff, train_ticks, (rp, train, floor)))
-            c.tick_dbic = ot.chi2(base_eff + [c.make(robot)], train_ticks) - chi_base + logm
+            if fam == "mass_offset":
+                bodies = _fit_mass_replay(rp, fp, claims, train, floor)
+                n = n_eff(len(train))
+                for c in bodies:  # every body is compared by its training replay BIC, not only the winner
+                    c.tick_dbic = float(n * np.log(c.cost / base_cost) + np.log(n))
+                    diag.candidates.append({"joint": "(whole body)", "effect": fam, "delta_bic": c.tick_dbic,
+                                            "heldout_gain": float("nan"), "params": c.params(), "chosen": False})
+                c = bodies[0]
+                if len(bodies) > 1 and bodies[1].tick_dbic - c.tick_dbic < cfg.ambiguity_bic:
+                    diag.notes.append(f"mass_offset on {c.body} and on {bodies[1].body} are hard to tell apart "
+                                      f"(training replay BIC {c.tick_dbic:.0f} vs {bodies[1].tick_dbic:.0f})")
+            else:
+                c = _fit_friction(ot, [k.make(robot) for k in claims], None, (rp, train, floor))
+                diag.candidates.append({"joint": "(whole body)", "effect": fam, "delta_bic": float("nan"),
+                                        "heldout_gain": float("nan"), "params": c.params(), "chosen": False})
             options.append(c)
-            diag.candidates.append({"joint": "(whole body)", "effect": fam, "delta_bic": c.tick_dbic,
-                                    "heldout_gain": float("nan"), "params": c.params(), "chosen": False})
         if not options:
             break
-        # eligible: the whole-body replay BIC of the training windows needs it and the held-out windows improve;
-        # a mass offset must also lower the one-tick BIC (ground friction is judged on the replay it was fitted
-        # on: in stance the soft contact moves one-tick predictions with mu, slipping shows over a window)
+        # eligible: the whole-body replay BIC of the training windows and of the held-out windows both need it,
+        # and it removes a share of the held-out residual above the noise floor
         eligible = []
-        for k, c in enumerate(options):
-            dbic, gain, _, _ = _replay_test(rp, claims + [c], claims, robot, train, held, floor, cache)
-            diag.candidates[-len(options) + k]["heldout_gain"] = gain
-            ok = dbic < -cfg.delta_bic and gain >= cfg.min_heldout_gain and (
-                c.effect != "mass_offset" or c.tick_dbic < -cfg.delta_bic)
+        for c in options:
+            dbic, gain, _, _, held_dbic, ex = _replay_test(rp, claims + [c], claims, robot, train, held, floor, cache,
+                                                           extra=True)
+            for cand in diag.candidates:
+                if cand["effect"] == c.effect and cand["params"] == c.params():
+                    cand["heldout_gain"], cand["delta_bic"] = gain, dbic
+            ok = dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain
             if ok:
-                eligible.append((dbic, k, c))
+                eligible.append((dbic, c.effect, c))
             else:
-                diag.notes.append(f"{c.effect} {c.params()} not claimed (one-tick dBIC {c.tick_dbic:.0f}, replay "
-                                  f"dBIC {dbic:.0f}, held-out gain {gain:.0%})")
+                diag.notes.append(f"{c.effect} {c.params()} not claimed (replay dBIC {dbic:.0f}, held-out dBIC "
+                                  f"{held_dbic:.0f}, held-out gain {gain:.0%}, above the floor {ex:.0%})")
         if not eligible:
             break
-        claims.append(min(eligible)[2])
+        claims.append(min(eligible, key=lambda e: e[0])[2])
     for i, c in enumerate(claims):
-        _interval(ot, claims, i, held_ticks, window_of, (rp, held, floor) if c.effect == "ground_friction" else None)
+        _interval(ot, claims, i, None, None, (rp, held, floor))
     kept = []
     for c in claims:
         null = c.null(fp)
@@ -375,7 +455,7 @@ def diagnose_floating(plant, rec: Recording, cfg):
                 cand["chosen"] = True
     report["effects"].sort(key=lambda e: e["delta_bic"])
     # verdict: still significant in the replay (vs the identified twin's floor) and in the one-tick residual
-    floor_after = _floor(rp, ot, effects, after) if effects else floor
+    floor_after = _twin_floor(rp, var, effects, after) if effects else floor
     rmse = _rmse(after.res_q)
     in_replay = (rmse > cfg.unexplained_significance * floor_after) & (rmse - floor_after > cfg.min_excess_rad)
     chi = np.mean(ot.residual(effects, np.arange(ot.n)) ** 2, 0)
@@ -385,6 +465,17 @@ def diagnose_floating(plant, rec: Recording, cfg):
     after_h = float(_rmse(aj.res_q[held], None))
     report["fit"] = {"heldout_rmse_before": held_before, "heldout_rmse_after": after_h,
                      "improvement": float(1 - after_h / held_before)}
+    # held-out scores beside the whole-body RMSE (benchmark): above the noise floor, and on the DOFs the model moves
+    c_after, c_before = joint_costs(_take(after, held), floor), joint_costs(_take(base, held), floor)
+    moved = _rmse(after.q_pred[held] - base.q_pred[held]) > floor
+    moved_j = moved[6:]
+    diag.scores = {
+        "heldout_excess_gain": excess_gain(c_after, c_before) if claims else 0.0,
+        "heldout_gain_moved_dofs": (float(1 - _rmse(aj.res_q[held][..., moved_j], None)
+                                          / _rmse(bj.res_q[held][..., moved_j], None)) if claims and moved_j.any()
+                                    else 0.0),
+        "moved_dofs": [dof_names[d] for d in np.flatnonzero(moved)] if claims else [],
+    }
     diag.unexplained_joints = [dof_names[d] for d in np.flatnonzero(still)]
     diag.identified, diag.after, diag.floor_after = effects, aj, floor_after[6:]
     return diag
