@@ -26,6 +26,9 @@ SYNTH_EXTRA=${SYNTH_EXTRA:-}; CURATE_EXTRA=${CURATE_EXTRA:-}
 if [ "$DEVICE" != cpu ]; then bash .gpuB/install.sh > "$OUT/install.txt" 2>&1 || { cat "$OUT/install.txt"; exit 3; }; fi
 # GIT_PYTHON_REFRESH: the host has no git binary; rsl-rl imports GitPython for its code-state log
 export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warp-cache PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
+# Warp's kernel cache from an earlier machine (compiling the kernels costs ~90 s of every fresh machine): carry
+# .gpuD/warp_cache.tgz (saved into $OUT below when small enough to come back) with the first pipeline call
+if [ -f .gpuD/warp_cache.tgz ] && [ ! -d /tmp/warp-cache ]; then tar xzf .gpuD/warp_cache.tgz -C /tmp; fi
 CLIPS=${CLIPS:-"walk__gmt_walk_stand dance__J_ShortDance16_JazzWalk dance__gmt_dance_waltz jump__asap_jump_forward_level1
   jump__asap_side_jump_level2 martial__asap_kick_level1 martial__asap_kick_level3 martial__M_ShortMove12"}
 train() { python3 -m omnixtreme.train device=$DEVICE "$@"; }
@@ -152,4 +155,10 @@ bench)
   ;;
 *) echo "unknown phase $PHASE" >&2; exit 2 ;;
 esac
+if [ "$DEVICE" != cpu ] && [ -d /tmp/warp-cache ] && [ ! -f "$OUT/warp_cache.tgz" ]; then
+  tar czf /tmp/warp_cache.tgz -C /tmp warp-cache
+  size=$(stat -c %s /tmp/warp_cache.tgz)
+  if [ "$size" -lt 15000000 ] && [ "$(ls "$OUT" | wc -l)" -lt 8 ]; then cp /tmp/warp_cache.tgz "$OUT/"; fi
+  echo "warp kernel cache: $size bytes compressed"
+fi
 ls -la "$OUT"
