@@ -1,31 +1,30 @@
 """Floating-base diagnosis: whole-body effects (`mass_offset` {body, delta_kg}, `ground_friction` {mu}) from a
 recording of the robot on the floor; the same selection, intervals and verdict logic as the gantry path.
 
-1. Multiple-shooting replay with the full state (base pose and twist + joints) reset at every window start.
-   The windows are short (0.4 s): open loop, a standing humanoid topples with a time constant of ~0.25 s,
-   so a 1-s window is dominated by how sensor noise at its start grows.
-2. One-tick residual with the base state: reset to the measured state at tick k, predict tick k+1; the
-   velocity residual over all 35 DOFs (base linear / angular, joints). Its noise model comes from twins of
-   the recording: each sensor group (joint q, qd; base position, orientation, linear and angular velocity)
-   perturbed at a unit level in antithetic pairs gives that group's one-tick mean squares, and the six
-   variances are fitted robustly to the data's (mismatched DOFs only add). Foot contacts make the reset
-   nonlinear in the start-state noise: a noisy start biases the one-tick prediction (a foot set 0.2 mm
-   too deep pushes back hard), so the bias of a reset at the calibrated noise (antithetic pair: the linear
-   part cancels) is added back to the residual. The residual is divided by its per-DOF noise std.
-3. Fits: `mass_offset` on every candidate body (a +1 kg probe gives the linear signature; the two best bodies
-   are refined by scipy `least_squares` with exact one-tick replays, training ticks), `ground_friction` on a
-   grid of mu refined by scipy `minimize_scalar` (bounded) on the training windows' replay (sliding is a
-   sequence a single tick sees only in part). A fit is claimed if the whole-body BIC of the training windows'
-   replay needs it and it improves the held-out windows (a mass offset must also lower the one-tick BIC); the
-   best such is claimed, then the other family is tried on top of it.
-4. 95 % intervals: Gauss-Newton sandwich of the held-out residual (one-tick; replay windows for ground
-   friction) clustered by window; a claim whose
-   interval holds the null value (0 kg, the model's mu) is dropped.
+1. Sensor noise of every group (joint q, qd; base position, orientation, linear and angular velocity) from the
+   recording's own high-frequency content (`floating.hf_noise`: what a local cubic leaves).
+2. Multiple-shooting replay in 0.4-s windows (open loop a standing humanoid topples with a time constant of
+   ~0.25 s) with the full state reset at every window start to the foot-consistent base state
+   (`floating.foot_consistent_states`): a reset to the raw motion-capture pose tilts the feet 0.1-0.3 mm into
+   the floor, and the stiff contact answers with forces that dwarf a payload. The replay floor (what sensor
+   noise alone leaves) comes from twins: raw measurements plus noise of one group, through the same estimate.
+3. Fits on the training windows' replay (cost in floor units): `mass_offset` on every candidate body (grid +
+   scipy `minimize_scalar`, bounded), the bodies compared by their training replay BIC (a payload on the pelvis
+   loads the legs only, on the torso the waist too, in a hand the arm); `ground_friction` on a grid of mu +
+   scipy `minimize_scalar`. A fit is claimed if the training and the held-out windows' BIC both need it and it
+   removes >= min_heldout_gain of the held-out residual above the noise floor; the best such is claimed, then
+   the other family is tried on top of it. One tick from a noisy measured start cannot resolve a payload (its
+   chi-square with the true mass was higher than with none on a pelvis +0.67 kg case).
+4. 95 % intervals: Gauss-Newton sandwich of the held-out windows' replay residual clustered by window; a
+   claim whose interval holds the null value (0 kg, the model's mu) is dropped.
 5. Verdict "unexplained" where a DOF's replay residual after the identified model is still significant both
    against the identified twin's floor and in the one-tick residual against the sensor noise.
 
-Per-joint (actuator) effects are diagnosed from gantry recordings; on floating-base data they end up
-"unexplained", never named.
+The whole-body held-out RMSE of report["fit"] is mostly start-state noise grown over the window (the true
+model removes 5-15 % of it on noise levels like the benchmark's); `Diagnosis.scores` adds the held-out gain
+above the noise floor and the gain on the DOFs the identified effect moves (its replay differs from the
+nominal one by more than the floor). Per-joint (actuator) effects are diagnosed from gantry recordings; on
+floating-base data they end up "unexplained", never named.
 """
 
 from __future__ import annotations
@@ -158,32 +157,6 @@ class OneTick:
         return float(np.sum(self.residual(effects, ticks) ** 2))
 
 
-def _fit_mass(ot: OneTick, base_effects: list, train: np.ndarray) -> WholeBodyClaim:
-    """Every candidate body: linear signature of a +1 kg probe; the two best refined by exact least squares."""
-    robot, plant = ot.plant.robot, ot.plant
-    r0 = ot.residual(base_effects, train)
-    v0 = ot._pred(base_effects, None, train)[1] if base_effects else ot.v0[train]
-    screen = []
-    for body in MASS_BODIES:
-        v1 = ot._pred(base_effects + [make_effect("mass_offset", robot, body=body, delta_kg=1.0)], None, train)[1]
-        s = (v1 - v0) / ot.sigma  # residual moves by -s per kg
-        ss, sr = float(np.sum(s * s)), float(np.sum(s * r0))
-        screen.append((-(sr ** 2) / max(ss, 1e-30), body, sr / max(ss, 1e-30)))
-    screen.sort()
-    best = None
-    for _, body, est in screen[:2]:
-        c = WholeBodyClaim("mass_offset", 0.0, body)
-        lo, hi = c.bounds(plant)
-        fun = lambda z, c=c: ot.residual(base_effects + [c.make(robot, z[0])], train).ravel()  # noqa: E731
-        sol = least_squares(fun, [float(np.clip(est, lo + 1e-6, hi - 1e-6))], bounds=([lo], [hi]), method="dogbox",
-                            diff_step=1e-2, max_nfev=8)
-        c.value = float(sol.x[0])
-        chi = float(np.sum(sol.fun ** 2))
-        if best is None or chi < best[0]:
-            best = (chi, c)
-    return best[1]
-
-
 def _fit_friction(ot: OneTick, base_effects: list, train: np.ndarray, replay=None) -> WholeBodyClaim:
     """mu on a grid, refined between the best grid point's neighbours (scipy minimize_scalar, bounded). The
     objective is the training windows' replay cost (`replay` = (replayer, training windows, floor)): sliding
@@ -234,26 +207,6 @@ def _interval(ot: OneTick, claims: list[WholeBodyClaim], i: int, held: np.ndarra
         return
     half = student_t.ppf(0.975, max(len(score) - 1, 1)) * np.sqrt(np.sum(score ** 2)) / info
     c.ci = (float(max(c.value - half, lo)), float(min(c.value + half, hi)))
-
-
-def _floor(rp: FloatingReplayer, ot: OneTick, effects, pred: ReplayResult, seed: int = 1) -> np.ndarray:
-    """Per-DOF replay RMSE (35,) the model would show on data it explains: twins of every window started from
-    the measured start plus sensor noise at the calibrated levels (one group at a time, unit level, scaled)."""
-    rng = np.random.default_rng(seed)
-    J = rp.rec.q.shape[1]
-    windows = np.arange(len(rp.starts))
-    total = np.zeros(35)
-    own = {"q": (0, 6 + np.arange(J)), "qd": (1, 6 + np.arange(J)), "base_pos": (0, np.arange(3)),
-           "base_rot": (0, np.arange(3, 6))}
-    for g in NOISE_GROUPS:
-        qpos, qvel = rp.start_states(windows)
-        perturb(rp.plant, qpos, qvel, g, rng.normal(0, UNIT_NOISE[g], (len(windows), group_width(g, J))))
-        res = rp.run(effects, windows, (qpos, qvel))
-        ms = np.mean((res.q_pred - pred.q_pred) ** 2, (0, 1))
-        if g in own and own[g][0] == 0:
-            ms[own[g][1]] += UNIT_NOISE[g] ** 2
-        total += ms * ot.var[g] / UNIT_NOISE[g] ** 2
-    return np.sqrt(np.maximum(total, 1e-30))
 
 
 def _twin_floor(rp: FloatingReplayer, var: dict, effects, pred: ReplayResult, seed: int = 1) -> np.ndarray:
