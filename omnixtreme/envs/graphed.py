@@ -31,8 +31,10 @@ class GraphedStep:
         def body():
             with env.sim.inline():
                 self._outputs = eager_step(self.actions)
-            # The eager step rebinds env.state / env._obs; replays rewrite these captured tensors in place.
-            self._state, self._obs = env.state, env._obs
+            # The eager step rebinds env._obs; replays rewrite these captured tensors in place. env.state
+            # is not read here: the step leaves it stale and the first reader after a replay rebuilds it
+            # (eagerly, from the simulator buffers the replay wrote).
+            self._obs = env._obs
 
         self.graph = capture_or_none(body, env.device, "TrackingEnv.step", generators=(env.generator,))
 
@@ -43,7 +45,8 @@ class GraphedStep:
     def step(self, actions: torch.Tensor):
         self.actions.copy_(actions)
         self.graph.replay()
-        self.env.state, self.env._obs = self._state, self._obs  # what readers of env.state must see
+        self.env._invalidate_state()  # what readers of env.state must see: rebuilt from this step's buffers
+        self.env._obs = self._obs
         obs, reward, done, extras = self._outputs
         obs = TensorDict({k: v.clone() for k, v in obs.items()}, batch_size=obs.batch_size, device=obs.device)
         extras = {k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in extras.items() if k != "log"} | {

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import torch
 
-from omnixtreme.utils.math import quat_apply, quat_apply_inverse, quat_conjugate, quat_mul, yaw_quat
+from omnixtreme.envs.fastmath import quat_apply, quat_apply_inverse, quat_conjugate, quat_mul, yaw_quat
 
 
 @dataclass
@@ -115,7 +115,7 @@ def relative_reference(
     """
     delta_quat = yaw_quat(quat_mul(robot_anchor_quat_w, quat_conjugate(ref_anchor_quat_w)))  # (N, 4)
     delta_pos = torch.cat([robot_anchor_pos_w[:, :2], ref_anchor_pos_w[:, 2:3]], dim=-1)  # (N, 3)
-    dq = delta_quat.unsqueeze(1).expand_as(ref_body_quat_w)
+    dq = delta_quat.unsqueeze(1)  # broadcast over the bodies (the fastmath helpers broadcast)
     pos = delta_pos.unsqueeze(1) + quat_apply(dq, ref_body_pos_w - ref_anchor_pos_w.unsqueeze(1))
     quat = quat_mul(dq, ref_body_quat_w)
     return pos, quat
@@ -146,4 +146,29 @@ def build_state(
         soft_joint_limits=soft_joint_limits, undesired_contacts=undesired_contacts,
         anchor_index=anchor_index, ee_index=ee_index, joint_bias=joint_bias,
         feet_contact=feet_contact, feet_index=feet_index, friction=friction, motor_strength=motor_strength,
+    )
+
+
+def build_obs_state(
+    *,
+    joint_pos, joint_vel, root_quat_w, root_lin_vel_w, root_ang_vel_b, body_pos_w, body_quat_w,
+    ref_joint_pos, ref_joint_vel, ref_body_pos_w, ref_body_quat_w, action, prev_action, default_joint_pos,
+    soft_joint_limits, anchor_index, ee_index, joint_bias=0.0, friction=None, motor_strength=None,
+) -> EnvState:
+    """The part of an EnvState the observation terms read (after the masked resets of a step).
+
+    Body velocities, the re-anchored reference (ref_body_pos_rel_w / ref_body_quat_rel_w), the reference
+    velocities and the contact signals are None: they only feed rewards and terminations, which read the
+    full state computed before the resets. `TrackingEnv.state` builds the full state on first read."""
+    return EnvState(
+        joint_pos=joint_pos, joint_vel=joint_vel, root_quat_w=root_quat_w,
+        root_lin_vel_b=quat_apply_inverse(root_quat_w, root_lin_vel_w), root_ang_vel_b=root_ang_vel_b,
+        body_pos_w=body_pos_w, body_quat_w=body_quat_w, body_lin_vel_w=None, body_ang_vel_w=None,
+        ref_joint_pos=ref_joint_pos, ref_joint_vel=ref_joint_vel, ref_body_pos_w=ref_body_pos_w,
+        ref_body_quat_w=ref_body_quat_w, ref_body_lin_vel_w=None, ref_body_ang_vel_w=None,
+        ref_body_pos_rel_w=None, ref_body_quat_rel_w=None,
+        action=action, prev_action=prev_action, default_joint_pos=default_joint_pos,
+        soft_joint_limits=soft_joint_limits, undesired_contacts=None,
+        anchor_index=anchor_index, ee_index=ee_index, joint_bias=joint_bias,
+        feet_contact=None, feet_index=None, friction=friction, motor_strength=motor_strength,
     )

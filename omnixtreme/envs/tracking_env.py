@@ -21,10 +21,10 @@ from omnixtreme.envs.dr import DomainRandomizer, model_fields_needed
 from omnixtreme.envs.observations import ObservationManager
 from omnixtreme.envs.rewards import REWARD_TERMS, RewardManager
 from omnixtreme.envs.sampler import AdaptiveSampler
-from omnixtreme.envs.state import EnvState, build_state
+from omnixtreme.envs.fastmath import quat_apply_inverse
+from omnixtreme.envs.state import EnvState, build_obs_state, build_state
 from omnixtreme.envs.terminations import compute_terminations
 from omnixtreme.robot import RobotConfig, load_robot
-from omnixtreme.utils.math import quat_apply_inverse
 
 
 def soft_joint_limits(robot: RobotConfig, factor: float, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -56,6 +56,10 @@ class TrackingEnv(VecEnv):
                  clip_assignment: torch.Tensor | None = None):
         self.cfg = cfg
         self._build_state, self._terminations = build_state, compute_terminations  # compiled if cfg.compile
+        self._build_obs_state = build_obs_state
+        self._state: EnvState | None = None
+        self._state_stale = False  # env.state is rebuilt on first read after a step / reset
+        self._contact_matrix: torch.Tensor | None = None  # (ngeom, 1 + F) undesired / per-foot geom membership
         self.robot = robot or load_robot(cfg.robot)
         self.motion = motion
         self.num_envs = int(cfg.num_envs)
@@ -108,6 +112,7 @@ class TrackingEnv(VecEnv):
         self.frame_ids = torch.zeros(n, dtype=torch.long, device=dev)
         """(N,) reference frame each world is at (control-rate frames of its clip)."""
         self.clip_num_frames = torch.as_tensor(motion.clip_num_frames, dtype=torch.long, device=dev)
+        self._clip_last_frame = self.clip_num_frames - 1
         self.terminated = torch.zeros(n, dtype=torch.bool, device=dev)
         self.time_outs = torch.zeros(n, dtype=torch.bool, device=dev)
         self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
@@ -134,10 +139,11 @@ class TrackingEnv(VecEnv):
             com_body_id=sim.body_id(com_body) if self.dr_cfg.com_offset is not None else None)
         all_worlds = torch.ones(n, dtype=torch.bool, device=dev)
         self.dr.randomize(all_worlds)
-        self.state: EnvState | None = None
+        self._started = False
         self._extras_log: dict[str, torch.Tensor] = {}
-        self._reset_worlds(all_worlds)
-        self.state = self._compute_state()
+        ref = self._reset_worlds(all_worlds)
+        self._started = True
+        self.state = self._compute_state(ref)
         self._obs = self.observations.compute(self.state)
         if cfg.compile:
             self._compile_terms()
@@ -159,6 +165,7 @@ class TrackingEnv(VecEnv):
 
         torch._dynamo.config.suppress_errors = True
         self._build_state = torch.compile(build_state, dynamic=False)
+        self._build_obs_state = torch.compile(build_obs_state, dynamic=False)
         self._terminations = torch.compile(compute_terminations, dynamic=False)
         self.rewards.compute = torch.compile(self.rewards.compute, dynamic=False)
         self.observations.compute = torch.compile(self.observations.compute, dynamic=False)
@@ -266,22 +273,59 @@ class TrackingEnv(VecEnv):
         ref = self.motion.get(self.clip_ids, self.frame_ids)
         return ref
 
-    def _compute_state(self) -> EnvState:
-        sim, ref = self.sim, self.reference()
+    @property
+    def state(self) -> EnvState | None:
+        """The full EnvState of the worlds as they are now (after the last step's resets). A step computes
+        the full state once, before its resets (terminations, rewards read it); the observations after the
+        resets read only a partial state, so the full one is rebuilt here on the first read after a step."""
+        if self._state_stale:
+            self._state_stale = False
+            self._state = self._compute_state()
+        return self._state
+
+    @state.setter
+    def state(self, value: EnvState | None) -> None:
+        self._state, self._state_stale = value, False
+
+    def _invalidate_state(self) -> None:
+        self._state, self._state_stale = None, True
+
+    def _pick(self, x: torch.Tensor) -> torch.Tensor:
         bi = self._lib_body_index
+        return x if bi is None else x[:, bi]
 
-        def pick(x):
-            return x if bi is None else x[:, bi]
+    def _contacts(self) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(undesired geoms in contact (N,) float, feet in contact (N, F) bool or None), from one
+        float (N, ngeom) x (ngeom, 1 + F) product (0/1 entries: exact in any float precision)."""
+        in_contact = self.sim.geom_in_contact()
+        m = self._contact_matrix
+        if m is None:  # built once (eagerly, at construction: before any graph capture)
+            cols = [self.undesired_geom_ids] + list(self._foot_geom_ids)
+            m = torch.zeros(in_contact.shape[1], len(cols), device=self.device)
+            for j, ids in enumerate(cols):
+                m[ids, j] = 1.0
+            self._contact_matrix = m
+        counts = in_contact.to(torch.float32) @ m
+        feet = counts[:, 1:] > 0 if self._foot_geom_ids else None
+        return counts[:, 0], feet
 
-        in_contact = sim.geom_in_contact()
-        contacts = in_contact[:, self.undesired_geom_ids].sum(-1).to(torch.float32)
-        feet_contact = (torch.stack([in_contact[:, g].any(-1) for g in self._foot_geom_ids], -1)
-                        if self._foot_geom_ids else None)
+    def _body_kinematics(self):
+        sim, ids = self.sim, self.body_ids
+        if hasattr(sim, "body_kinematics"):
+            return sim.body_kinematics(ids)
+        return sim.body_pos_w[:, ids], sim.body_quat_w[:, ids], sim.body_lin_vel_w(ids), sim.body_ang_vel_w(ids)
+
+    def _compute_state(self, ref=None) -> EnvState:
+        """Full EnvState from the simulator and the reference frame `ref` (default: the current one)."""
+        sim = self.sim
+        ref = self.reference() if ref is None else ref
+        pick = self._pick
+        contacts, feet_contact = self._contacts()
+        body_pos, body_quat, body_lin_vel, body_ang_vel = self._body_kinematics()
         return self._build_state(
             joint_pos=sim.joint_pos, joint_vel=sim.joint_vel, root_quat_w=sim.root_quat,
             root_lin_vel_w=sim.root_lin_vel_w, root_ang_vel_b=sim.root_ang_vel_b,
-            body_pos_w=sim.body_pos_w[:, self.body_ids], body_quat_w=sim.body_quat_w[:, self.body_ids],
-            body_lin_vel_w=sim.body_lin_vel_w(self.body_ids), body_ang_vel_w=sim.body_ang_vel_w(self.body_ids),
+            body_pos_w=body_pos, body_quat_w=body_quat, body_lin_vel_w=body_lin_vel, body_ang_vel_w=body_ang_vel,
             ref_joint_pos=ref.joint_pos, ref_joint_vel=ref.joint_vel,
             ref_body_pos_w=pick(ref.body_pos_w), ref_body_quat_w=pick(ref.body_quat_w),
             ref_body_lin_vel_w=pick(ref.body_lin_vel_w), ref_body_ang_vel_w=pick(ref.body_ang_vel_w),
@@ -291,6 +335,25 @@ class TrackingEnv(VecEnv):
             feet_contact=feet_contact, feet_index=self.feet_index if feet_contact is not None else None,
             friction=self.dr.friction, motor_strength=self.dr.motor_strength,
         )
+
+    def _compute_obs_state(self, ref) -> EnvState:
+        """The partial EnvState the observations read (see build_obs_state), for reference frame `ref`."""
+        sim, pick, ids = self.sim, self._pick, self.body_ids
+        return self._build_obs_state(
+            joint_pos=sim.joint_pos, joint_vel=sim.joint_vel, root_quat_w=sim.root_quat,
+            root_lin_vel_w=sim.root_lin_vel_w, root_ang_vel_b=sim.root_ang_vel_b,
+            body_pos_w=sim.body_pos_w[:, ids], body_quat_w=sim.body_quat_w[:, ids],
+            ref_joint_pos=ref.joint_pos, ref_joint_vel=ref.joint_vel,
+            ref_body_pos_w=pick(ref.body_pos_w), ref_body_quat_w=pick(ref.body_quat_w),
+            action=self.action, prev_action=self.prev_action, default_joint_pos=self.q0,
+            soft_joint_limits=self.soft_joint_limits, anchor_index=self.anchor_index, ee_index=self.ee_index,
+            joint_bias=self.dr.joint_bias, friction=self.dr.friction, motor_strength=self.dr.motor_strength,
+        )
+
+    def _observe_after_reset(self, ref) -> None:
+        """Observations of the worlds as they are now; env.state is rebuilt lazily (see `state`)."""
+        self._invalidate_state()
+        self._obs = self.observations.compute(self._compute_obs_state(ref))
 
     def reward_terms_now(self) -> dict[str, torch.Tensor]:
         """Unweighted value (N,) of every enabled reward term for the current state (tests, eval)."""
@@ -302,21 +365,23 @@ class TrackingEnv(VecEnv):
         return (s.ref_body_pos_rel_w - s.body_pos_w).norm(dim=-1).mean(-1)
 
     # ---------------------------------------------------------------------------------------- reset
-    def _reset_worlds(self, mask: torch.Tensor) -> None:
-        """Reset the masked worlds to a sampled reference frame (all tensors full-size, no syncs)."""
+    def _reset_worlds(self, mask: torch.Tensor):
+        """Reset the masked worlds to a sampled reference frame (all tensors full-size, no syncs); returns
+        the reference frame of every world afterwards (MotionFrame)."""
         n = self.num_envs
         clips, frames = self.sampler.sample(n, self.clip_assignment)
         if self.start_frames is not None:
             frames = self.start_frames
-        self.clip_ids.copy_(torch.where(mask, clips, self.clip_ids))
-        self.frame_ids.copy_(torch.where(mask, frames, self.frame_ids))
+        torch.where(mask, clips, self.clip_ids, out=self.clip_ids)
+        torch.where(mask, frames, self.frame_ids, out=self.frame_ids)
         ref = self.motion.get(self.clip_ids, self.frame_ids)
         qpos = torch.cat([ref.root_pos, ref.root_quat, ref.joint_pos], dim=-1)
         qvel = torch.cat([ref.root_lin_vel_w, quat_apply_inverse(ref.root_quat, ref.root_ang_vel_w),
                           ref.joint_vel], dim=-1)
         self.dr.perturb_reset_state(qpos, qvel)
-        qpos[:, 7:] = torch.maximum(torch.minimum(qpos[:, 7:], self.joint_limits[:, 1]), self.joint_limits[:, 0])
-        if self.dr_cfg.resample_on_reset and self.state is not None:
+        # clamp(x, lo, hi) == max(min(x, hi), lo) for lo <= hi (NaN stays NaN in both)
+        qpos[:, 7:].clamp_(min=self.joint_limits[:, 0], max=self.joint_limits[:, 1])
+        if self.dr_cfg.resample_on_reset and self._started:
             self.dr.randomize(mask)
         self.sim.reset(mask, qpos, qvel)
         self.episode_length_buf.masked_fill_(mask, 0)
@@ -324,15 +389,14 @@ class TrackingEnv(VecEnv):
         self.prev_action.masked_fill_(mask.unsqueeze(-1), 0.0)
         self.observations.reset(mask)
         self.rewards.reset(mask)
+        return ref
 
     def reset(self) -> tuple[TensorDict, dict]:
         """Reset every world; returns (observations, extras)."""
         if self._graph_stale:
             self._capture_step_graph()  # capture advances the worlds; the full reset below starts them over
         mask = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
-        self._reset_worlds(mask)
-        self.state = self._compute_state()
-        self._obs = self.observations.compute(self.state)
+        self._observe_after_reset(self._reset_worlds(mask))
         return self.get_observations(), {}
 
     # ----------------------------------------------------------------------------------------- step
@@ -370,21 +434,20 @@ class TrackingEnv(VecEnv):
         self.prev_action.copy_(self.action)
         self.action.copy_(a)
         # The motor's zero is shifted by the calibration error: commanding q* reaches q* - bias.
-        target = torch.addcmul(self.q0, self.action_scale, self.action) - self.dr.joint_bias
-        self.sim.q_target.copy_(target)
+        torch.sub(torch.addcmul(self.q0, self.action_scale, self.action), self.dr.joint_bias, out=self.sim.q_target)
         self.dr.push()
         self.sim.step()
 
         self.episode_length_buf += 1
         self.frame_ids += 1
-        s = self._compute_state()
+        s = self._compute_state()  # the one full state of this step (before the resets)
         self.state = s
 
         terminated, parts = self._terminations(s, self.cfg.terminations)
         bad = getattr(self.sim, "bad_world_mask", None)
         if bad is not None:
             terminated = terminated | bad
-        end_of_clip = self.frame_ids >= self.clip_num_frames[self.clip_ids] - 1
+        end_of_clip = self.frame_ids >= self._clip_last_frame[self.clip_ids]
         time_out = (end_of_clip | (self.episode_length_buf >= self.max_episode_length)) & ~terminated
         done = terminated | time_out
         self.terminated.copy_(terminated)
@@ -397,12 +460,11 @@ class TrackingEnv(VecEnv):
         self.sampler.record_failures(self.clip_ids, self.frame_ids, terminated)
         self.sampler.step()
 
-        self._reset_worlds(done)
-        self.state = self._compute_state()
-        self._obs = self.observations.compute(self.state)
+        self._observe_after_reset(self._reset_worlds(done))
         # Per-world body error before the resets, for per-clip training curves (batched experts).
-        extras = {"time_outs": time_out.clone(), "log": log, "body_pos_error": self._body_error}
-        return self.get_observations(), reward.clone(), done.clone(), extras
+        # time_out and done are fresh tensors of this step (the env keeps its own copies): no clones.
+        extras = {"time_outs": time_out, "log": log, "body_pos_error": self._body_error}
+        return self.get_observations(), reward.clone(), done, extras
 
     def _metrics(self, s: EnvState, parts, terminated, time_out, bad) -> dict[str, torch.Tensor]:
         err = self.body_pos_error(s)
@@ -411,13 +473,13 @@ class TrackingEnv(VecEnv):
             "/Metrics/mpjpe_mm": 1000.0 * err.mean(),
             "/Metrics/anchor_pos_error": (s.ref_anchor_pos_w - s.anchor_pos_w).norm(dim=-1).mean(),
             "/Metrics/joint_pos_error": (s.ref_joint_pos - s.joint_pos).norm(dim=-1).mean(),
-            "/Episode_Termination/time_out": time_out.float().mean(),
-            "/Episode_Termination/terminated": terminated.float().mean(),
         }
-        for name, mask in parts.items():
-            out[f"/Episode_Termination/{name}"] = mask.float().mean()
+        masks = {"time_out": time_out, "terminated": terminated, **parts}
         if bad is not None:
-            out["/Episode_Termination/bad_world"] = bad.float().mean()
+            masks["bad_world"] = bad
+        rates = torch.stack(list(masks.values())).float().mean(1)  # one mean over all termination masks
+        for i, name in enumerate(masks):
+            out[f"/Episode_Termination/{name}"] = rates[i]
         out.update(self.sampler.log())
         return out
 

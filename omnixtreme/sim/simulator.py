@@ -134,6 +134,10 @@ class Simulator:
         self._reset_qpos = self.default_qpos.expand(N, -1).clone()
         self._reset_qvel = torch.zeros(N, self.nv, device=dev)
         self._contact_out_size = N * self.ngeom + 1  # +1: dump slot for invalid contacts
+        ncon = self._con_dist.shape[0]
+        self._con_index = torch.arange(ncon, device=dev)
+        self._con_ones = torch.ones(2 * ncon, dtype=torch.int32, device=dev)
+        self._bk_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (ids, root ids) of body_kinematics
 
         # ---- CUDA graphs ----
         self._step_graph = self._reset_graph = self._forward_graph = None
@@ -282,8 +286,8 @@ class Simulator:
     def _write_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Masked state write + clearing of per-world dynamic state; only static-shape ops (graph-safe)."""
         m = mask.unsqueeze(-1)
-        self.qpos.copy_(torch.where(m, qpos, self.qpos))
-        self.qvel.copy_(torch.where(m, qvel, self.qvel))
+        torch.where(m, qpos, self.qpos, out=self.qpos)  # elementwise, out aliases an input exactly: safe
+        torch.where(m, qvel, self.qvel, out=self.qvel)
         self.ctrl.masked_fill_(m, 0.0)
         self._qacc_warmstart.masked_fill_(m, 0.0)
         self._qacc.masked_fill_(m, 0.0)
@@ -300,11 +304,8 @@ class Simulator:
         mjw.com_vel(self.wp_model, self.wp_data)
 
     def _check_bad_worlds(self) -> None:
-        bad = (
-            ~torch.isfinite(self.qpos).all(dim=1)
-            | ~torch.isfinite(self.qvel).all(dim=1)
-            | (self.qvel.abs() > self.cfg.max_qvel).any(dim=1)
-        )
+        # |qvel| <= max is False for NaN and inf too, so one comparison covers qvel's three checks.
+        bad = ~(torch.isfinite(self.qpos).all(dim=1) & (self.qvel.abs() <= self.cfg.max_qvel).all(dim=1))
         self.bad_world_mask.copy_(bad)
         self.nan_resets.add_(bad.sum())
         self._write_state(bad, self.default_qpos.expand_as(self.qpos), self.default_qvel.expand_as(self.qvel))
@@ -433,23 +434,32 @@ class Simulator:
         # cvel's linear part is the velocity of the point at the root's subtree CoM: shift to the origin.
         return cvel[..., 3:6] + torch.cross(cvel[..., 0:3], offset, dim=-1)
 
+    def body_kinematics(self, ids) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(pos, quat, lin vel, ang vel) of the bodies `ids` in the world frame, each (N, len(ids), .): the
+        same values as body_pos_w[:, ids], body_quat_w[:, ids], body_lin_vel_w(ids), body_ang_vel_w(ids),
+        with one gather per source buffer (the env's per-step state)."""
+        ids = self._as_ids(ids)
+        cache = self._bk_cache
+        if cache is None or cache[0] is not ids:
+            cache = self._bk_cache = (ids, self._body_rootid[ids])
+        pos, quat, cvel = self.body_pos_w[:, ids], self.body_quat_w[:, ids], self.cvel[:, ids]
+        offset = pos - self.subtree_com[:, cache[1]]
+        lin = cvel[..., 3:6] + torch.cross(cvel[..., 0:3], offset, dim=-1)
+        return pos, quat, lin, cvel[..., 0:3]
+
     def body_ang_vel_w(self, ids) -> torch.Tensor:
         """Angular velocity of the bodies in the world frame, (N, len(ids), 3)."""
         return self.cvel[:, self._as_ids(ids), 0:3]
 
     def geom_in_contact(self) -> torch.Tensor:
         """(N, ngeom) bool: geom is part of an active contact (dist < 0) in its world. No host sync."""
-        n = self._con_dist.shape[0]
-        idx = torch.arange(n, device=self.device)
-        valid = (idx < self._nacon[0]) & (self._con_dist < 0)
+        valid = (self._con_index < self._nacon[0]) & (self._con_dist < 0)
         world = self._con_world.long().clamp(0, self.num_worlds - 1) * self.ngeom
         dump = self._contact_out_size - 1
         out = torch.zeros(self._contact_out_size, dtype=torch.int32, device=self.device)
-        ones = valid.to(torch.int32)
-        for k in range(2):
-            g = self._con_geom[:, k].long()
-            flat = torch.where(valid & (g >= 0), world + g.clamp(0, self.ngeom - 1), dump)
-            out.index_add_(0, flat, ones)
+        g = self._con_geom.long()  # (ncon, 2): both geoms of every contact at once
+        flat = torch.where(valid.unsqueeze(-1) & (g >= 0), world.unsqueeze(-1) + g.clamp(0, self.ngeom - 1), dump)
+        out.index_add_(0, flat.view(-1), self._con_ones)  # invalid slots all land in the dump
         return out[:-1].view(self.num_worlds, self.ngeom) > 0
 
     def contact_count(self) -> torch.Tensor:
