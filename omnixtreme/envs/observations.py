@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
+from omnixtreme.envs import fastmath as fm
 from omnixtreme.envs.state import EnvState
 from omnixtreme.utils.math import matrix_to_6d, quat_to_matrix, subtract_frame_transforms
 
@@ -208,6 +209,63 @@ class ObservationManager:
         self.history = torch.zeros(num_envs, self.K, p_dim, device=device)
         """(N, K, dim p) past noisy p frames, oldest first."""
         self._rand = {k: torch.empty(num_envs, v.numel(), device=device) for k, v in self.noise.items()}
+        self._build_gather(num_joints, num_bodies, device)
+
+    # Feature vector: every distinct term once, each group a column gather of it (one kernel per group
+    # instead of a cat of many pieces). Anchor and body frames share one transform: rows 0 (reference
+    # anchor) and 1.. (robot bodies) of `pos` (3 each) and `ori` (6 each).
+    def _build_gather(self, num_joints: int, num_bodies: int, device) -> None:
+        j, b = num_joints, num_bodies
+        privileged = "critic" in self.groups or "teacher" in self.groups
+        rows = 1 + b if privileged else 1
+        blocks = [("ref_joint_pos", j), ("ref_joint_vel", j), ("pos", 3 * rows), ("ori", 6 * rows),
+                  ("base_lin_vel", 3), ("base_ang_vel", 3), ("joint_pos", j), ("joint_vel", j),
+                  ("last_action", j)]
+        if privileged:
+            blocks += [("joint_pos_true", j), ("friction", 1), ("motor_strength", j)]
+        start, off = {}, 0
+        for name, d in blocks:
+            start[name] = off
+            off += d
+        cols = {t: list(range(start[t], start[t] + self.dims[t])) for t, _ in blocks if t in self.dims}
+        cols["anchor_pos_error"] = list(range(start["pos"], start["pos"] + 3))
+        cols["anchor_ori_error"] = list(range(start["ori"], start["ori"] + 6))
+        if privileged:
+            cols["body_pos"] = list(range(start["pos"] + 3, start["pos"] + 3 * rows))
+            cols["body_ori"] = list(range(start["ori"] + 6, start["ori"] + 6 * rows))
+            cols["joint_pos_true"] = list(range(start["joint_pos_true"], start["joint_pos_true"] + j))
+        self._privileged = privileged
+
+        def idx(terms, true_joints=False):
+            out = []
+            for t in terms:
+                out += cols["joint_pos_true" if (t == "joint_pos" and true_joints) else t]
+            return torch.tensor(out, dtype=torch.long, device=device)
+
+        self._gather = {"policy": idx(POLICY_TERMS), "pc": idx(STUDENT_P_TERMS + STUDENT_C_TERMS)}
+        if privileged:
+            self._gather["critic"] = idx(CRITIC_TERMS, True)
+            self._gather["teacher"] = idx(TEACHER_TERMS, True)
+
+    def _features(self, s: EnvState) -> torch.Tensor:
+        """(N, F) every distinct observation term once (noise-free), laid out as in _build_gather."""
+        n = s.joint_pos.shape[0]
+        a = s.anchor_index
+        anchor_pos, anchor_quat = s.body_pos_w[:, a:a + 1], s.body_quat_w[:, a:a + 1]
+        ref_pos, ref_quat = s.ref_body_pos_w[:, a:a + 1], s.ref_body_quat_w[:, a:a + 1]
+        if self._privileged:
+            ref_pos = torch.cat([ref_pos, s.body_pos_w], 1)
+            ref_quat = torch.cat([ref_quat, s.body_quat_w], 1)
+        # Pose of the reference anchor and of every robot body in the robot anchor frame (one transform):
+        # the same expressions as subtract_frame_transforms, broadcast over the rows.
+        inv = fm.quat_conjugate(anchor_quat)
+        pos = fm.quat_apply(inv, ref_pos - anchor_pos)
+        ori = fm.quat_to_6d(fm.quat_mul(inv, ref_quat))
+        parts = [s.ref_joint_pos, s.ref_joint_vel, pos.reshape(n, -1), ori.reshape(n, -1), s.root_lin_vel_b,
+                 s.root_ang_vel_b, joint_pos_rel(s), s.joint_vel, s.action]
+        if self._privileged:
+            parts += [joint_pos_rel_true(s), friction(s), motor_strength(s)]
+        return torch.cat(parts, dim=-1)
 
     def _noisy(self, key: str, x: torch.Tensor) -> torch.Tensor:
         if self.noise_scale == 0.0:
@@ -218,25 +276,27 @@ class ObservationManager:
 
     def compute(self, s: EnvState, update_history: bool = True) -> dict[str, torch.Tensor]:
         """Fresh (N, D) tensors per group (callers may keep them across steps; rsl-rl and the DAgger
-        buffer do), built with one cat each; noise buffers and the history are preallocated."""
-        privileged = "critic" in self.groups or "teacher" in self.groups
-        values = {name: OBS_TERMS[name](s) for name in (CRITIC_TERMS if privileged else POLICY_TERMS)}
+        buffer do): one feature vector of all distinct terms, one column gather per group; noise buffers
+        and the history are preallocated. Noise is drawn in the same order as always: policy, p, c."""
+        f = self._features(s)
         out = {}
         if "policy" in self.groups:
-            out["policy"] = self._noisy("policy", torch.cat([values[t] for t in POLICY_TERMS], dim=-1))
-        if "critic" in self.groups:
-            critic = {**values, "joint_pos": joint_pos_rel_true(s)}  # privileged: true joint angles
-            out["critic"] = torch.cat([critic[t] for t in CRITIC_TERMS], dim=-1)
+            out["policy"] = self._noisy("policy", f[:, self._gather["policy"]])
+        if "critic" in self.groups:  # privileged: true joint angles, noise-free
+            out["critic"] = f[:, self._gather["critic"]]
         if "teacher" in self.groups:  # noise-free, true joint angles, plus the physical parameters
-            teacher = {**values, "joint_pos": joint_pos_rel_true(s), "friction": friction(s),
-                       "motor_strength": motor_strength(s)}
-            out["teacher"] = torch.cat([teacher[t] for t in TEACHER_TERMS], dim=-1)
+            out["teacher"] = f[:, self._gather["teacher"]]
         if "student" in self.groups:
-            p = self._noisy("p", torch.cat([values[t] for t in STUDENT_P_TERMS], dim=-1))
-            c = self._noisy("c", torch.cat([values[t] for t in STUDENT_C_TERMS], dim=-1))
-            out["student"] = torch.cat([p, c, self.history.flatten(1)], dim=-1)
+            pc = f[:, self._gather["pc"]]  # fresh: the noise goes in in place
+            p_dim = self.p_dim
+            if self.noise_scale != 0.0:
+                for key, sl in (("p", slice(0, p_dim)), ("c", slice(p_dim, None))):
+                    r = self._rand[key]
+                    r.uniform_(-1.0, 1.0, generator=self.generator)
+                    pc[:, sl].addcmul_(r, self.noise[key])
+            out["student"] = torch.cat([pc, self.history.flatten(1)], dim=-1)
             if update_history:
-                self.history.copy_(torch.cat([self.history[:, 1:], p.unsqueeze(1)], dim=1))
+                self.history.copy_(torch.cat([self.history[:, 1:], pc[:, :p_dim].unsqueeze(1)], dim=1))
         return out
 
     def reset(self, done: torch.Tensor) -> None:
