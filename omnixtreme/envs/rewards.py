@@ -12,7 +12,8 @@ import torch
 
 from omnixtreme.envs.config import RewardsConfig, RewardTermConfig
 from omnixtreme.envs.state import EnvState
-from omnixtreme.utils.math import quat_error_angle_sq
+from omnixtreme.envs import fastmath as fm
+from omnixtreme.envs.fastmath import quat_error_angle_sq
 
 
 def anchor_pos(s: EnvState, std: float) -> torch.Tensor:
@@ -68,6 +69,27 @@ def undesired_contacts(s: EnvState) -> torch.Tensor:
     return s.undesired_contacts
 
 
+def tracking_errors(s: EnvState, kinds) -> dict[str, torch.Tensor]:
+    """(N,) error e of the built-in tracking kernels named in `kinds` (exp(-e / std^2) = the term), the
+    orientation errors of the anchor and all bodies in one quaternion pass; same values as the terms."""
+    out = {}
+    a = s.anchor_index
+    if "anchor_pos" in kinds:
+        out["anchor_pos"] = (s.ref_anchor_pos_w - s.anchor_pos_w).square().sum(-1)
+    if "body_pos" in kinds:
+        out["body_pos"] = (s.ref_body_pos_rel_w - s.body_pos_w).square().sum(-1).mean(-1)
+    if "anchor_ori" in kinds or "body_ori" in kinds:
+        ref = torch.cat([s.ref_body_quat_w[:, a:a + 1], s.ref_body_quat_rel_w], 1)
+        robot = torch.cat([s.body_quat_w[:, a:a + 1], s.body_quat_w], 1)
+        e = fm.quat_error_angle_sq(ref, robot)  # (N, 1 + B): anchor (world), then the re-anchored bodies
+        out["anchor_ori"], out["body_ori"] = e[:, 0], e[:, 1:].mean(-1)
+    if "body_lin_vel" in kinds:
+        out["body_lin_vel"] = (s.ref_body_lin_vel_w - s.body_lin_vel_w).square().sum(-1).mean(-1)
+    if "body_ang_vel" in kinds:
+        out["body_ang_vel"] = (s.ref_body_ang_vel_w - s.body_ang_vel_w).square().sum(-1).mean(-1)
+    return out
+
+
 RewardFn = Callable[..., torch.Tensor]
 
 REWARD_TERMS: dict[str, RewardFn] = {
@@ -81,6 +103,12 @@ REWARD_TERMS: dict[str, RewardFn] = {
     "joint_limit": joint_limit,
     "undesired_contacts": undesired_contacts,
 }
+
+
+_KERNELS = {anchor_pos: "anchor_pos", anchor_ori: "anchor_ori", body_pos: "body_pos", body_ori: "body_ori",
+            body_lin_vel: "body_lin_vel", body_ang_vel: "body_ang_vel"}
+"""Built-in exp(-e / std^2) terms -> their error in tracking_errors (the fused path of RewardManager)."""
+_PENALTIES = (action_rate, joint_limit, undesired_contacts)
 
 
 def register_reward(name: str, fn: RewardFn) -> None:
@@ -121,6 +149,23 @@ class RewardManager:
                 fn, params = fn(num_envs=num_envs, dt=dt, device=device, **params), {}
             self.terms.append((name, fn, float(term.weight), params))
         self.names = [t[0] for t in self.terms]
+        # Fused path: the built-in exp(-e / std^2) kernels get their errors from one batched helper and
+        # share one exp; the built-in penalties are computed inline; every other term is called as is.
+        # All terms' columns are stacked once and weighted with one multiply (same values as term by term).
+        self._plan: list[tuple[str, object]] = []
+        stds = []
+        for name, fn, _, params in self.terms:
+            kind = _KERNELS.get(fn)
+            if kind is not None and set(params) == {"std"}:
+                self._plan.append(("kernel", (kind, len(stds))))
+                stds.append(float(params["std"]) ** 2)
+            elif fn in _PENALTIES and not params:
+                self._plan.append(("penalty", fn))
+            else:
+                self._plan.append(("call", (fn, params)))
+        self._kinds = sorted({k for tag, v in self._plan if tag == "kernel" for k in [v[0]]})
+        self._std2 = torch.tensor(stds, device=device)
+        self._weights = torch.tensor([w * self.scale for _, _, w, _ in self.terms], device=device)
         self.reward = torch.zeros(num_envs, device=device)
         self.values = torch.zeros(num_envs, len(self.terms), device=device)
         """(N, T) weighted (and dt-scaled) value of each term this step."""
@@ -128,8 +173,23 @@ class RewardManager:
         self._logged = torch.zeros(len(self.terms), device=device)
 
     def compute(self, s: EnvState) -> torch.Tensor:
-        for i, (_, fn, weight, params) in enumerate(self.terms):
-            self.values[:, i] = fn(s, **params) * (weight * self.scale)
+        if not self.terms:
+            self.reward.zero_()
+            return self.reward
+        kernels = None
+        if len(self._std2):
+            errs = tracking_errors(s, self._kinds)
+            cols = [errs[v[0]] for tag, v in self._plan if tag == "kernel"]
+            kernels = torch.exp(-torch.stack(cols, dim=-1) / self._std2)  # one exp over all kernel terms
+        cols = []
+        for tag, v in self._plan:
+            if tag == "kernel":
+                cols.append(kernels[:, v[1]])
+            elif tag == "penalty":
+                cols.append(v(s))
+            else:
+                cols.append(v[0](s, **v[1]))
+        torch.mul(torch.stack(cols, dim=-1), self._weights, out=self.values)
         torch.sum(self.values, dim=1, out=self.reward)
         if self.only_positive:
             self.reward.clamp_(min=0.0)
