@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import torch
 
-from omnixtreme.utils.math import normalize, quat_apply_inverse, quat_from_euler_xyz, quat_mul
+from omnixtreme.envs import fastmath as fm
+from omnixtreme.utils.math import normalize
 
 @dataclass
 class DRConfig:
@@ -252,15 +253,15 @@ class DomainRandomizer:
             qpos[:, :3] += symmetric(self._hw["init_pos"], (n, 3), dev, g)
         if any(dr.init_rot):
             rpy = symmetric(self._hw["init_rot"], (n, 3), dev, g)
-            dq = quat_from_euler_xyz(rpy[:, 0], rpy[:, 1], rpy[:, 2])
-            qpos[:, 3:7] = normalize(quat_mul(dq, qpos[:, 3:7]))
+            dq = fm.quat_from_euler_xyz(rpy)
+            qpos[:, 3:7] = normalize(fm.quat_mul(dq, qpos[:, 3:7]))
         if dr.init_joint_pos > 0:
             qpos[:, 7:] += symmetric(dr.init_joint_pos, qpos[:, 7:].shape, dev, g)
         if any(dr.init_lin_vel):
             qvel[:, :3] += symmetric(self._hw["init_lin_vel"], (n, 3), dev, g)
         if any(dr.init_ang_vel):
             dw = symmetric(self._hw["init_ang_vel"], (n, 3), dev, g)  # world frame -> the free joint's body frame
-            qvel[:, 3:6] += quat_apply_inverse(qpos[:, 3:7], dw)
+            qvel[:, 3:6] += fm.quat_apply_inverse(qpos[:, 3:7], dw)
 
     # -------------------------------------------------------------------------------------- pushes
     def _draw_push_timer(self, mask: torch.Tensor) -> None:

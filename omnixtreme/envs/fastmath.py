@@ -26,6 +26,12 @@ _SPEC = {
     "6d_s": ([1, -1, 1, 1, -1, 1], None),
     "6d_k": ([-2, 2, 2, -2, 2, 2], None),
     "6d_c": ([1, 0, 0, 1, 0, 0], None),
+    # quat_from_euler_xyz: component r = f[I[r][0]] f[..] f[..] + S[r] f[I[r][1]] ... over
+    # f = (cr, cp, cy, sr, sp, sy), products in utils.math's left-to-right order.
+    "eul_idx": ([[[2, 0, 1], [5, 3, 4]], [[2, 3, 1], [5, 0, 4]], [[2, 0, 4], [5, 3, 1]], [[5, 0, 1], [2, 3, 4]]],
+                torch.long),
+    "eul_s": ([1, -1, 1, -1], None),
+    "gravity": ([0, 0, -1], None),
 }
 
 
@@ -85,3 +91,19 @@ def yaw_quat(q: torch.Tensor) -> torch.Tensor:
     half = yaw / 2
     zeros = torch.zeros_like(yaw)
     return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
+
+
+def quat_from_euler_xyz(rpy: torch.Tensor) -> torch.Tensor:
+    """Quaternion of the extrinsic x-y-z rotation of rpy (..., 3) = (roll, pitch, yaw); bitwise equal to
+    utils.math.quat_from_euler_xyz(roll, pitch, yaw)."""
+    half = rpy * 0.5
+    f = torch.cat([torch.cos(half), torch.sin(half)], dim=-1)
+    g = f[..., const("eul_idx", rpy).view(-1)].unflatten(-1, (4, 2, 3))
+    prod = g[..., 0] * g[..., 1] * g[..., 2]  # (..., 4, 2)
+    return prod[..., 0] + prod[..., 1] * const("eul_s", rpy)
+
+
+def projected_gravity(q: torch.Tensor) -> torch.Tensor:
+    """Gravity (0, 0, -1) in the frame of q, == utils.math.projected_gravity (no per-call gravity tensor)."""
+    g = const("gravity", q)
+    return quat_apply_inverse(q, g.view((1,) * (q.dim() - 1) + (3,)))  # linalg.cross wants equal ndim

@@ -41,6 +41,8 @@ class AdaptiveSampler:
         self.bin_local = torch.arange(self.num_bins, device=device) - self.clip_bin_offset[self.bin_clip]
         self.uniform = (cfg.uniform_ratio / self.clip_num_bins.float())[self.bin_clip]
         self.fail_ema = torch.zeros(self.num_bins, device=device)
+        # The last frame would time out at once; a world starts at most one frame before it.
+        self._last_start_of_clip = (self.clip_num_frames - 2).clamp_min(0)
         self._fail_now = torch.zeros(self.num_bins, device=device)
 
     # ----------------------------------------------------------------------------------------- updates
@@ -85,28 +87,26 @@ class AdaptiveSampler:
             return clip_ids, torch.minimum((u * n).long(), self._last_start(clip_ids))
 
         cdf = torch.cumsum(self.weights(), 0)
-        cdf0 = torch.cat([cdf.new_zeros(1), cdf])  # cdf0[b] = weight of the bins before b
         if clip_ids is None:
-            lo = torch.zeros(num, device=self.device)
-            hi = cdf[-1].expand(num)
+            target = u * cdf[-1]  # == 0 + u * (total - 0)
         else:
+            cdf0 = torch.cat([cdf.new_zeros(1), cdf])  # cdf0[b] = weight of the bins before b
             first = self.clip_bin_offset[clip_ids]
             lo = cdf0[first]
             hi = cdf0[first + self.clip_num_bins[clip_ids]]
-        target = lo + u * (hi - lo)
+            target = lo + u * (hi - lo)
         bins = torch.searchsorted(cdf, target.unsqueeze(-1), right=True).squeeze(-1).clamp_(0, self.num_bins - 1)
         if clip_ids is not None:  # guard against round-off at the clip's upper edge
             bins = torch.minimum(torch.maximum(bins, first), first + self.clip_num_bins[clip_ids] - 1)
         clips = self.bin_clip[bins]
         v = torch.rand(num, device=self.device, generator=g)
         start = self.bin_local[bins] * self.bin_frames
-        width = torch.minimum(self.clip_num_frames[clips] - start, torch.full_like(start, self.bin_frames))
+        width = (self.clip_num_frames[clips] - start).clamp_(max=self.bin_frames)
         frame = start + (v * width).long()
         return clips, torch.minimum(frame, self._last_start(clips))
 
     def _last_start(self, clips: torch.Tensor) -> torch.Tensor:
-        # The last frame would time out at once; start at most one frame before it.
-        return (self.clip_num_frames[clips] - 2).clamp_min(0)
+        return self._last_start_of_clip[clips]
 
     def log(self) -> dict[str, torch.Tensor]:
         """Normalised entropy and top-1 probability of the global bin distribution (0-d tensors)."""

@@ -6,7 +6,7 @@ import torch
 
 from omnixtreme.envs.config import TerminationConfig
 from omnixtreme.envs.state import EnvState
-from omnixtreme.utils.math import projected_gravity
+from omnixtreme.envs.fastmath import projected_gravity
 
 
 def bad_anchor_z(s: EnvState, threshold: float) -> torch.Tensor:
@@ -16,9 +16,8 @@ def bad_anchor_z(s: EnvState, threshold: float) -> torch.Tensor:
 
 def bad_anchor_ori(s: EnvState, threshold: float) -> torch.Tensor:
     """The z components of the projected gravity in the reference vs robot anchor frame differ too much."""
-    g_ref = projected_gravity(s.ref_anchor_quat_w)[:, 2]
-    g_robot = projected_gravity(s.anchor_quat_w)[:, 2]
-    return (g_ref - g_robot).abs() > threshold
+    g = projected_gravity(torch.stack([s.ref_anchor_quat_w, s.anchor_quat_w], 1))[..., 2]  # both in one pass
+    return (g[:, 0] - g[:, 1]).abs() > threshold
 
 
 def bad_ee_z(s: EnvState, threshold: float) -> torch.Tensor:
