@@ -107,3 +107,11 @@ def projected_gravity(q: torch.Tensor) -> torch.Tensor:
     """Gravity (0, 0, -1) in the frame of q, == utils.math.projected_gravity (no per-call gravity tensor)."""
     g = const("gravity", q)
     return quat_apply_inverse(q, g.view((1,) * (q.dim() - 1) + (3,)))  # linalg.cross wants equal ndim
+
+
+def warm_constants(device, dtype: torch.dtype = torch.float32) -> None:
+    """Build every constant on `device` now (the env calls this at construction, so that no host-to-device
+    copy happens inside a CUDA-graph capture or a torch.compile trace)."""
+    like = torch.empty(0, dtype=dtype, device=device)
+    for name in _SPEC:
+        const(name, like)

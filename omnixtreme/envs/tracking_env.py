@@ -21,7 +21,7 @@ from omnixtreme.envs.dr import DomainRandomizer, model_fields_needed
 from omnixtreme.envs.observations import ObservationManager
 from omnixtreme.envs.rewards import REWARD_TERMS, RewardManager
 from omnixtreme.envs.sampler import AdaptiveSampler
-from omnixtreme.envs.fastmath import quat_apply_inverse
+from omnixtreme.envs.fastmath import quat_apply_inverse, warm_constants
 from omnixtreme.envs.state import EnvState, build_obs_state, build_state
 from omnixtreme.envs.terminations import compute_terminations
 from omnixtreme.robot import RobotConfig, load_robot
@@ -68,6 +68,7 @@ class TrackingEnv(VecEnv):
         self.dt = cfg.physics_dt * cfg.decimation
         if abs(getattr(motion, "dt", self.dt) - self.dt) > 1e-9:
             raise ValueError(f"motion library control_dt {motion.dt} != env control dt {self.dt}")
+        warm_constants(self.device)  # fastmath's index / sign tensors, before any graph capture or compile
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(int(cfg.seed))
         self.dr_cfg = cfg.dr_config()
