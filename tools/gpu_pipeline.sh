@@ -3,7 +3,8 @@
 # `bash .gpuA/stage.sh` (README "GPU usage"). Phases build on each other's outputs/ (kept on a warm machine):
 #   experts   batched PPO experts, one per clip of $CLIPS, in one process, for $MIN minutes (RESUME=1: go on
 #             from the last checkpoint of an earlier call on the same warm machine)
-#   distill   eval of those experts + flow DAgger, MLP DAgger and multi-motion PPO side by side ($MIN each), evals
+#   distill   eval of the experts ($EXPERTS, default outputs/expert_gpu/experts) + flow DAgger, MLP DAgger and
+#             multi-motion PPO side by side ($MIN each), evals
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on
@@ -51,9 +52,10 @@ experts)
   tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra}
   ;;
 distill)
+  EXPERTS=${EXPERTS:-outputs/expert_gpu/experts}   # e.g. EXPERTS=data/experts/h100_8clips (the committed ones)
   clip_folder
-  evaluate checkpoint=outputs/expert_gpu/experts out=outputs/eval/experts > outputs/eval_experts.txt 2>&1 &
-  common=(experts=outputs/expert_gpu/experts num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN
+  evaluate checkpoint=$EXPERTS out=outputs/eval/experts > outputs/eval_experts.txt 2>&1 &
+  common=(experts=$EXPERTS num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN
           stage.buffer_size=2000000 stage.buffer_dtype=float16 stage.batch_size=4096 stage.gradient_steps=32
           stage.beta_decay_iterations=30 stage.save_interval=100 $EXTRA)
   train stage=distill "${common[@]}" stage.student=flow run_name=distill_flow_gpu > outputs/distill_flow.txt 2>&1 &
