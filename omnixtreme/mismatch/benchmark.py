@@ -153,6 +153,17 @@ def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 
     return result
 
 
+def _diagnose_blind(plant, rec, out: Path, name: str):
+    """Save the case's recording, diagnose it (only the recording goes in), write its report (no plots).
+    Returns (recording path, diagnosis, diagnose wall time [s])."""
+    path = save_recording(rec, out / f"{name}.npz")
+    t0 = time.time()
+    diag = diagnose(plant, rec)
+    runtime = time.time() - t0
+    write_report(diag, rec, plant.robot, out / name, plots=False)
+    return path, diag, runtime
+
+
 def effect_joint_improvement(effect: dict | None) -> float:
     """Held-out RMSE gain on the joints of the top reported effect (the whole-robot figure of report["fit"] is
     diluted by the ~27 joints at the noise floor when one or two joints carry the effect)."""
@@ -223,12 +234,8 @@ def _run_fixed(out: Path, cases: int, seed: int, duration_s: float, controls: in
                 effects = [make_effect(kind, robot, joints, **params)]
                 if _identifiable(plant, fine, exc, effects, joints, case_seed, noise.q_std):
                     break
-        rec = simulate_recording(plant, exc, effects, noise, seed=case_seed)
-        path = save_recording(rec, out / f"case_{i:02d}.npz")
-        t0 = time.time()
-        diag = diagnose(plant, rec)  # blind: only the recording goes in
-        runtime = time.time() - t0
-        write_report(diag, rec, robot, out / f"case_{i:02d}", plots=False)
+        path, diag, runtime = _diagnose_blind(plant, simulate_recording(plant, exc, effects, noise, seed=case_seed),
+                                              out, f"case_{i:02d}")
         rep = diag.report
         top = rep["effects"][0] if rep["effects"] else None
         row = {"case": i, "concealed": kind, "joints": [robot.joint_names[j] for j in joints],
@@ -366,12 +373,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                 ok, trace = _floating_identifiable(plant, exc, effects, case_seed, noise)
                 if ok:
                     break
-        rec = simulate_recording(plant, exc, effects, noise, seed=case_seed)
-        path = save_recording(rec, out / f"floating_{i:02d}.npz")
-        t0 = time.time()
-        diag = diagnose(plant, rec)  # blind: only the recording goes in
-        runtime = time.time() - t0
-        write_report(diag, rec, robot, out / f"floating_{i:02d}", plots=False)
+        path, diag, runtime = _diagnose_blind(plant, simulate_recording(plant, exc, effects, noise, seed=case_seed),
+                                              out, f"floating_{i:02d}")
         rep = diag.report
         top = rep["effects"][0] if rep["effects"] else None
         row = {"case": i, "concealed": kind, "params": params, "noise": noise.__dict__, "verdict": rep["verdict"],
