@@ -12,6 +12,8 @@ motion: data/motions/synthetic/squat.csv   # clip file or folder (CSV + index.cs
 device: cpu                # cpu | cuda | cuda:N
 num_envs: 8                # worlds
 seed: 0
+matmul_precision: high     # torch.set_float32_matmul_precision: high = TF32 tensor cores for fp32 matmuls on CUDA (PPO
+                           # and DAgger updates), highest = exact fp32 (the default of plain PyTorch); no effect on the CPU
 resume: false              # continue from the last checkpoint in the run directory
 run_name: ${stage.name}_${stem:${oc.select:experts,${motion}}}   # run directory = ${output_root}/${run_name}; resume looks there
 output_root: outputs

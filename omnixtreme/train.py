@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 import hydra
+import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
@@ -42,6 +43,10 @@ def run_stage(cfg: DictConfig, run_dir: Path) -> dict:
     if name not in STAGES:
         raise ConfigError(f"unknown stage '{name}'; available: {sorted(STAGES)}")
     validate_common(cfg)
+    precision = str(cfg.get("matmul_precision", "highest"))
+    if precision not in ("highest", "high", "medium"):
+        raise ConfigError(f"matmul_precision: '{precision}' is not highest, high or medium")
+    torch.set_float32_matmul_precision(precision)
     if distributed.is_distributed():
         if name not in DATA_PARALLEL:
             raise ConfigError(f"stage '{name}' does not run under torchrun; data-parallel: {sorted(DATA_PARALLEL)}")

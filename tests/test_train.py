@@ -72,6 +72,7 @@ def test_bad_configs_get_one_clear_error(tmp_path):
         (["num_envs=0"], "num_envs: must be a positive integer"),
         (["motion=nowhere/clip.csv"], "motion: 'nowhere/clip.csv' does not exist"),
         (["device=tpu"], "device: 'tpu'"),
+        (["matmul_precision=fast"], "matmul_precision: 'fast'"),
     ]:
         result = train(*args, f"output_root={tmp_path}", cwd=root)
         assert result.returncode == 2, (args, result.stderr[-2000:])
