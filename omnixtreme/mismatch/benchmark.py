@@ -313,9 +313,17 @@ def write_docs(result: dict, docs: Path | None = None) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- floating base
-FLOATING_EFFECTS = ("mass_offset", "ground_friction")
-FLOATING_KINDS = ("mass_offset", "ground_friction", "none")
-"""Floating cases cycle through these: a payload, a slippery floor, a clean control."""
+FLOATING_WHOLE_BODY = ("mass_offset", "ground_friction")
+FLOATING_JOINT_EFFECTS = ("kp_scale", "coulomb_friction", "action_delay", "viscous_friction", "kd_scale",
+                          "encoder_offset")
+FLOATING_EFFECTS = FLOATING_WHOLE_BODY + FLOATING_JOINT_EFFECTS
+FLOATING_KINDS = ("mass_offset", "kp_scale", "coulomb_friction", "none", "ground_friction", "action_delay",
+                  "viscous_friction", "none", "kd_scale", "encoder_offset")
+"""Floating cases cycle through these: whole-body effects (a payload, a slippery floor), per-joint effects on
+one leg or arm joint, clean controls."""
+FLOATING_JOINTS = tuple(f"{side}_{j}_joint" for side in ("left", "right")
+                        for j in ("hip_pitch", "knee", "ankle_pitch", "shoulder_pitch", "shoulder_roll", "elbow"))
+"""Joints a per-joint floating effect is concealed on (legs and arms)."""
 MIN_PELVIS_HEIGHT = 0.6
 """A floating draw must leave the robot standing: pelvis never below this [m] (nominal stance ~0.75 m)."""
 
@@ -333,9 +341,10 @@ def _draw_floating(rng, fp, kind):
     return {"mu": float(rng.uniform(0.12, 0.35))}
 
 
-def _floating_identifiable(plant, exc, effects, case_seed, noise) -> tuple[bool, float]:
-    """The robot stays standing, and the noise-free window replay against the nominal plant moves some joint by
-    at least MIN_TRACE encoder-noise stds. Returns (ok, largest trace / encoder noise)."""
+def _floating_identifiable(plant, exc, effects, case_seed, noise, joints=()) -> tuple[bool, float]:
+    """The robot stays standing, and the noise-free window replay against the nominal plant moves some joint (the
+    concealed joint, for a per-joint effect) by at least MIN_TRACE encoder-noise stds. Returns (ok, that trace /
+    encoder noise)."""
     from omnixtreme.mismatch.diagnose import DiagnoseConfig
     from omnixtreme.mismatch.floating import FloatingReplayer, joints_only
     from omnixtreme.mismatch.replay import ReplayConfig
@@ -344,7 +353,8 @@ def _floating_identifiable(plant, exc, effects, case_seed, noise) -> tuple[bool,
     if rec.get("base_pos")[:, 2].min() < MIN_PELVIS_HEIGHT:
         return False, 0.0
     rp = FloatingReplayer(plant.floating_twin(), rec, ReplayConfig(DiagnoseConfig.floating_window_s))
-    trace = float(np.sqrt(np.mean(joints_only(rp.run()).res_q ** 2, (0, 1))).max() / noise.q_std)
+    per_joint = np.sqrt(np.mean(joints_only(rp.run()).res_q ** 2, (0, 1)))
+    trace = float((per_joint[list(joints)] if len(joints) else per_joint).max() / noise.q_std)
     return trace >= MIN_TRACE, trace
 
 
@@ -365,19 +375,26 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         noise = SensorNoise(2e-4 * r(), 0.01 * r(), 2e-4 * r(), 1e-3 * r(), 0.01 * r(), 0.01 * r())
         exc = FloatingExcitation(duration_s=duration_s)
         case_seed = seed * 1000 + 500 + i
-        params, effects, redraws, trace = {}, [], 0, None
+        params, effects, redraws, trace, joints = {}, [], 0, None, []
         if kind != "none":
             for redraws in range(MAX_REDRAWS):
-                params = _draw_floating(rng, fp, kind)
-                effects = [make_effect(kind, robot, **params)]
-                ok, trace = _floating_identifiable(plant, exc, effects, case_seed, noise)
+                if kind in FLOATING_WHOLE_BODY:
+                    params = _draw_floating(rng, fp, kind)
+                    effects = [make_effect(kind, robot, **params)]
+                else:  # one leg or arm joint, magnitudes as on the gantry
+                    joints = [robot.joint_names.index(str(rng.choice(FLOATING_JOINTS)))]
+                    params = {k: np.asarray(v)[:1] for k, v in _draw(rng, robot, kind)[1].items()}
+                    effects = [make_effect(kind, robot, joints, **params)]
+                ok, trace = _floating_identifiable(plant, exc, effects, case_seed, noise, joints)
                 if ok:
                     break
+            params = {k: (float(np.asarray(v)[0]) if kind not in FLOATING_WHOLE_BODY else v) for k, v in params.items()}
         path, diag, runtime = _diagnose_blind(plant, simulate_recording(plant, exc, effects, noise, seed=case_seed),
                                               out, f"floating_{i:02d}")
         rep = diag.report
         top = rep["effects"][0] if rep["effects"] else None
-        row = {"case": i, "concealed": kind, "params": params, "noise": noise.__dict__, "verdict": rep["verdict"],
+        row = {"case": i, "concealed": kind, "joints": [robot.joint_names[j] for j in joints], "params": params,
+               "noise": noise.__dict__, "verdict": rep["verdict"],
                "named": top["effect"] if top else "none", "found_params": top["params"] if top else {},
                "found_joints": top["joints"] if top else [], "ci": top["ci"] if top else {},
                "all_effects": [(e["effect"], e["params"]) for e in rep["effects"]],
@@ -386,7 +403,15 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                "improvement_above_floor": diag.scores.get("heldout_excess_gain", 0.0),
                "improvement_moved_dofs": diag.scores.get("heldout_gain_moved_dofs", 0.0),
                "moved_dofs": diag.scores.get("moved_dofs", [])}
-        if kind in FLOATING_EFFECTS:
+        if kind in FLOATING_JOINT_EFFECTS:
+            row["effect_ok"] = row["named"] == kind
+            row["joints_ok"] = row["effect_ok"] and top["joints"] == row["joints"]
+            if row["joints_ok"]:
+                key = next(iter(params))
+                est, lo_hi = top["params"][key][0], top["ci"][key][0]
+                row["param_rel_error"] = float(abs(est - params[key]) / abs(params[key]))
+                row["truth_in_ci"] = bool(lo_hi[0] <= params[key] <= lo_hi[1])
+        elif kind in FLOATING_EFFECTS:
             row["effect_ok"] = row["named"] == kind
             row["joints_ok"] = row["effect_ok"] and not top["joints"] and (
                 kind != "mass_offset" or top["params"].get("body") == params["body"])
@@ -420,8 +445,15 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
     }
     command = (f"python -m omnixtreme.mismatch benchmark out={out} cases=0 controls=0 out_of_library=false "
                f"floating={cases} seed={seed} duration={duration_s:g}")
+    per_effect = {k: {"cases": sum(r["concealed"] == k for r in eff),
+                      "named": float(np.mean([r["effect_ok"] for r in eff if r["concealed"] == k])),
+                      "joints": float(np.mean([r["joints_ok"] for r in eff if r["concealed"] == k])),
+                      "median_param_rel_error": (float(np.median(e)) if (e := [r["param_rel_error"] for r in eff
+                                                 if r["concealed"] == k and "param_rel_error" in r]) else None)}
+                  for k in FLOATING_EFFECTS if any(r["concealed"] == k for r in eff)}
     result = {"command": command, "device": "CPU, 2 cores (shared), classic MuJoCo, 1 thread",
-              "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary, "cases": rows}
+              "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
+              "per_effect": per_effect, "cases": rows}
     print(json.dumps(summary, indent=2))
     if write_docs:
         write_floating_docs(result)
@@ -452,12 +484,18 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
              "no joints claimed (whole-body effect) and, for mass_offset, the right body.\n",
              "| metric | value | goal |", "|---|---|---|"]
     lines += [f"| {k} | {fmt(v)} | {FLOATING_GOALS.get(k, '')} |" for k, v in result["summary"].items()]
+    if result.get("per_effect"):
+        lines += ["", "| concealed effect | cases | named | joints / body right | median rel. error |", "|---|---|---|---|---|"]
+        lines += [f"| {k} | {v['cases']} | {v['named']:.2f} | {v['joints']:.2f} | {fmt(v['median_param_rel_error'])} |"
+                  for k, v in result["per_effect"].items()]
     lines += ["", "| case | concealed | truth | named | estimate | 95 % interval | verdict | rel. error | held-out gain "
               "| above floor | moved DOFs | runtime s | redraws |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["cases"]:
-        truth = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["params"].items())
-        est = ", ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in r["found_params"].items())
-        ci = ", ".join(f"[{lo:.3g}, {hi:.3g}]" for lo, hi in r["ci"].values())
+        v3 = lambda v: f"{v:.3g}" if isinstance(v, float) else (f"{v[0]:.3g}" if isinstance(v, list) else f"{v}")  # noqa: E731
+        truth = ", ".join(r.get("joints", []) + [f"{k} {v3(v)}" for k, v in r["params"].items()])
+        est = ", ".join(r["found_joints"] + [f"{k} {v3(v)}" for k, v in r["found_params"].items()])
+        ci = ", ".join(f"[{v[0][0]:.3g}, {v[0][1]:.3g}]" if isinstance(v[0], list) else f"[{v[0]:.3g}, {v[1]:.3g}]"
+                       for v in r["ci"].values())
         lines.append(f"| {r['case']} | {r['concealed']} | {truth} | {r['named']} | {est} | {ci} | {r['verdict']} "
                      f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r.get('improvement_above_floor', 0):.2f} "
                      f"| {r.get('improvement_moved_dofs', 0):.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")

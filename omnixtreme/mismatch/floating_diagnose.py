@@ -304,6 +304,85 @@ def excess_gain(after: np.ndarray, before: np.ndarray) -> float:
     return 0.0 if b <= 0 else float(1 - np.sqrt(a / b))
 
 
+JOINT_EFFECTS = ("action_delay", "kp_scale", "kd_scale", "viscous_friction", "coulomb_friction", "armature",
+                 "encoder_offset")
+"""Per-joint library effects screened on floating-base data. Not the limits (torque_limit, torque_speed_limit,
+power_limit): standing never takes a joint near its torque, speed or power limit, so they cannot bind; not
+backlash: its play operator is fitted on the filtered position, which on the floor the legs' stiff contact
+loop leaves almost unmoved (not validated here)."""
+FLOATING_EVERY = 2
+"""The floating torque map is linearised at every 2nd tick (4 transition Jacobians per tick)."""
+
+
+def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, diag):
+    """Per-joint effects on top of the whole-body claims: the gantry machinery (torque_space / signatures /
+    screening / fit) on the floating one-tick torque residual (`torque_space.floating_torque_residual`), then
+    the floating selection rule per claim (leave-one-out on the 0.4-s window replay: training and held-out BIC
+    both need it, and it removes >= min_heldout_gain of its joint's held-out residual above the floor).
+    Returns (claims (fit.Claim), their leave-one-out dBIC)."""
+    from dataclasses import replace
+
+    from omnixtreme.mismatch.fit import build_effects, fit_claims, heldout_intervals, null_inside_ci
+    from omnixtreme.mismatch.fit import Claim
+    from omnixtreme.mismatch.screening import ScreenConfig, screen
+    from omnixtreme.mismatch.torque_space import floating_torque_residual
+
+    robot, names = fp.robot, rec.joint_names
+    base_effects = [c.make(robot) for c in whole]
+    tres = floating_torque_residual(plant, rec, base_effects, var=var, every=FLOATING_EVERY)
+    n = len(tres.tau)
+    window_of = np.full(n, -1)
+    for w, k0 in enumerate(rp.starts):
+        window_of[k0:k0 + rp.W] = w
+    is_held = np.isin(window_of, held)
+    train_ticks, held_ticks = np.flatnonzero(~is_held & (window_of >= 0)), np.flatnonzero(is_held)
+    scfg = replace(cfg.screen, candidates=JOINT_EFFECTS)
+    proposals = screen(replace(tres, valid=tres.valid & ~is_held[:, None] & (window_of >= 0)[:, None]), scfg)
+    diag.screened = proposals
+    diag.torque_chi2 = np.array([tres.chi2(j) for j in range(len(names))]) / np.maximum(tres.valid.sum(0), 1)
+    if not proposals:
+        diag.notes.append("no joint's floating one-tick torque residual holds a library effect above the noise")
+        return [], []
+    claims = [Claim(p.ranked[0].effect, p.joint, dict(p.ranked[0].params), alternatives=p.ranked[1:])
+              for p in proposals]
+    claims = fit_claims(tres, claims, train_ticks, cfg.max_nfev)
+
+    def run(cl):
+        return rp.run(base_effects + build_effects(robot, cl))
+
+    for _ in range(3):
+        full = run(claims)
+        keep, dbics = [], []
+        for i, c in enumerate(claims):
+            less = run(claims[:i] + claims[i + 1:])
+            c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
+            c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
+            nt, nh = n_eff(len(train)), n_eff(len(held))
+            dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
+            held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
+            ex = excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
+            ok = dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain
+            if not ok:
+                diag.notes.append(f"{names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC {dbic:.0f}, "
+                                  f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor {ex:.0%})")
+            keep.append(ok)
+            dbics.append(dbic)
+            diag.candidates.append({"joint": names[c.joint], "effect": c.effect, "delta_bic": dbic,
+                                    "heldout_gain": ex, "params": dict(c.params), "chosen": ok})
+        if all(keep):
+            break
+        claims = [c for c, k in zip(claims, keep) if k]
+        if not claims:
+            return [], []
+        claims = fit_claims(tres, claims, train_ticks, max(cfg.max_nfev // 2, 3))
+    heldout_intervals(tres, claims, held_ticks, window_of)
+    kept = [(c, b) for c, b in zip(claims, dbics) if not null_inside_ci(robot, c)]
+    for c in claims:
+        if null_inside_ci(robot, c):
+            diag.notes.append(f"{names[c.joint]}: {c.effect} dropped (its held-out interval contains the null value)")
+    return [c for c, _ in kept], [b for _, b in kept]
+
+
 def diagnose_floating(plant, rec: Recording, cfg):
     """The floating-base pipeline (see the module docstring); `cfg` is a diagnose.DiagnoseConfig."""
     from omnixtreme.mismatch.diagnose import Diagnosis
@@ -392,11 +471,30 @@ def diagnose_floating(plant, rec: Recording, cfg):
         else:
             kept.append(c)
     claims = kept
-    effects = [c.make(robot) for c in claims]
+    joint_claims, joint_dbic = _per_joint_stage(plant, fp, rec, rp, var, claims, train, held, floor, cfg, diag)
+    from omnixtreme.mismatch.fit import build_effects
+
+    joint_effects = build_effects(robot, joint_claims)
+    effects = [c.make(robot) for c in claims] + joint_effects
     after = rp.run(effects) if effects else base
+    whole_effects = [c.make(robot) for c in claims]
+    for name in dict.fromkeys(c.effect for c in joint_claims):  # as the gantry path reports them
+        group = [(c, b) for c, b in zip(joint_claims, joint_dbic) if c.effect == name]
+        js = [c.joint for c, _ in group]
+        less = rp.run(whole_effects + build_effects(robot, [c for c in joint_claims if c.effect != name]))
+        report["effects"].append({
+            "effect": name, "joints": [names[j] for j in js],
+            "params": {s: [c.params[s] for c, _ in group] for s in group[0][0].params},
+            "ci": {s: [c.ci[s] for c, _ in group] for s in group[0][0].params},
+            "delta_bic": float(sum(b for _, b in group)),
+            "heldout_rmse_before": float(_rmse(less.res_q[held][..., [6 + j for j in js]], None)),
+            "heldout_rmse_after": float(_rmse(after.res_q[held][..., [6 + j for j in js]], None)),
+        })
     for i, c in enumerate(claims):
         others = claims[:i] + claims[i + 1:]
         dbic, _, full, less = _replay_test(rp, claims, others, robot, train, held, floor, cache)
+        if joint_effects:  # the whole-body claim with the per-joint ones in place
+            full, less = after, rp.run([k.make(robot) for k in others] + joint_effects)
         report["effects"].append({
             "effect": c.effect, "joints": [], "params": c.params(), "ci": {c.param: [c.ci[0], c.ci[1]]},
             "delta_bic": dbic,
@@ -413,7 +511,7 @@ def diagnose_floating(plant, rec: Recording, cfg):
     in_replay = (rmse > cfg.unexplained_significance * floor_after) & (rmse - floor_after > cfg.min_excess_rad)
     chi = np.mean(ot.residual(effects, np.arange(ot.n)) ** 2, 0)
     still = in_replay & (chi > cfg.unexplained_chi2)
-    report["verdict"] = "unexplained" if still.any() else ("explained" if claims else "none")
+    report["verdict"] = "unexplained" if still.any() else ("explained" if claims or joint_claims else "none")
     aj = joints_only(after)
     after_h = float(_rmse(aj.res_q[held], None))
     report["fit"] = {"heldout_rmse_before": held_before, "heldout_rmse_after": after_h,
@@ -423,11 +521,11 @@ def diagnose_floating(plant, rec: Recording, cfg):
     moved = _rmse(after.q_pred[held] - base.q_pred[held]) > floor
     moved_j = moved[6:]
     diag.scores = {
-        "heldout_excess_gain": excess_gain(c_after, c_before) if claims else 0.0,
+        "heldout_excess_gain": excess_gain(c_after, c_before) if effects else 0.0,
         "heldout_gain_moved_dofs": (float(1 - _rmse(aj.res_q[held][..., moved_j], None)
-                                          / _rmse(bj.res_q[held][..., moved_j], None)) if claims and moved_j.any()
+                                          / _rmse(bj.res_q[held][..., moved_j], None)) if effects and moved_j.any()
                                     else 0.0),
-        "moved_dofs": [dof_names[d] for d in np.flatnonzero(moved)] if claims else [],
+        "moved_dofs": [dof_names[d] for d in np.flatnonzero(moved)] if effects else [],
     }
     diag.unexplained_joints = [dof_names[d] for d in np.flatnonzero(still)]
     diag.identified, diag.after, diag.floor_after = effects, aj, floor_after[6:]

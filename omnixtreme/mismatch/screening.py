@@ -251,9 +251,16 @@ def _passes(op: _Option, R, chi2, n_valid, logn: float, cfg: ScreenConfig) -> bo
     return op.score(logn) >= cfg.min_dchi2 and op.drop >= cfg.min_share * excess
 
 
-def _full_jacobian(res: TorqueResidual, joints, every: int = 3) -> np.ndarray:
+def _full_jacobian(res: TorqueResidual, joints, every: int = 3, probe_offset: float = 0.01) -> np.ndarray:
     """(n, J, len(joints)) d tau_id / d q_j at every tick: computed every `every` ticks, linearly in between
-    (it moves with the configuration, slowly at the control rate)."""
+    (it moves with the configuration, slowly at the control rate).
+
+    Floating base: the torque signature of an encoder offset, probed by one-tick replays with the offset (the
+    physics starts at the measured joints minus the offset under the measured base, so a leg offset also moves
+    the foot against the floor, which no inverse-dynamics derivative sees); one replay per joint."""
+    if res.floating:
+        return np.stack([res.probe([make_effect("encoder_offset", res.robot, [j], offset=probe_offset)])
+                         / probe_offset for j in joints], -1)
     ticks, jac = inverse_dynamics_jacobian(res.plant, res.signals, res.rec, joints, every=every)
     n = res.tau.shape[0]
     flat = jac.reshape(len(ticks), -1)

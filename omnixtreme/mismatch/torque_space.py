@@ -88,6 +88,9 @@ class TorqueResidual:
     """(n, d, J): share of a torque on joint j during substep s that its own column of dtau sees. On a
     joint whose inertia is mostly rotor the PD loop damps an early-substep torque before the tick ends, so
     the tick average of a torque is the wrong summary; this weighting is the first-order right one."""
+    floating: bool = False
+    """Floating base (`floating_torque_residual`): H is (n, J, 35), mapping the 35-DOF one-tick velocity error
+    (base + joints, `FloatingPlant.vel_cols` order) to joint torques; `sigma` is exact for the calibrated noise."""
 
     @property
     def robot(self):
@@ -194,6 +197,8 @@ def torque_residual(plant: Plant, rec: Recording, effects=(), noise: tuple[float
     `noise` = (q_std, qd_std) of the sensors, calibrated by `baseline.noise_floor`.
     `like`: a residual of the same recording whose signals, response and noise maps are reused (the
     residual after identified effects is mapped exactly like the nominal one, so the two compare)."""
+    if like is not None and like.floating:  # same map and noise as the floating residual it is like
+        return floating_torque_residual(plant, rec, effects, like=like)
     replayer = like.one_tick if like is not None else Replayer(plant, rec, ReplayConfig(window_s=rec.control_dt))
     one = replayer.run(list(effects))
     e = -one.res_qd[:, 0]  # measured - predicted velocity at k+1
@@ -249,3 +254,149 @@ def inverse_dynamics_jacobian(plant: Plant, signals: TickSignals, rec: Recording
             q[j] += eps
             out[i, :, c] = (tau_id(q, k) - base) / eps
     return ticks, out
+
+
+# ------------------------------------------------------------------------------------- floating base (35 DOFs)
+def floating_mass_and_bias(fp, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Joint-space block of the inertia (armature included) and the joints' bias torque at full states."""
+    m, data = fp.model, mujoco.MjData(fp.model)
+    n, J = len(qpos), len(fp.dof_ids)
+    mass, bias = np.empty((n, J, J)), np.empty((n, J))
+    full = np.empty((m.nv, m.nv))
+    ix = np.ix_(fp.dof_ids, fp.dof_ids)
+    for k in range(n):
+        data.qpos[:], data.qvel[:] = qpos[k], qvel[k]
+        mujoco.mj_forward(m, data)
+        mujoco.mj_fullM(m, data, full)
+        mass[k], bias[k] = full[ix], data.qfrc_bias[fp.dof_ids]
+    return mass, bias
+
+
+def floating_response(fp, qpos: np.ndarray, qvel: np.ndarray, rec: Recording, ticks: np.ndarray,
+                      eps: float = 1e-6):
+    """One-tick linear response of the floating plant on the floor, contacts included, at `ticks` (m,):
+    G_s (m, d, 35, J): end velocity (35 DOFs, `vel_cols` order) per joint torque applied during substep s;
+    Phi (m, 35, 2 nv): end velocity per start-state error in MuJoCo's tangent space (dq, dv).
+
+    MuJoCo's own finite-difference transition Jacobians (`mjd_transitionFD`: A = d x' / d x, B = d x' / d ctrl
+    of one physics step, soft contacts and the implicit integrator included) at every substep of the nominal
+    one-tick prediction from the measured start, closed with the PD law read at every substep (ctrl = kp
+    (target - q) - kd qd): x_{s+1} = (A_s - B_s K) x_s + B_s dtau_s. Frozen over the tick they are wrong: the
+    contact forces of a measured (noisy) start relax within the first substep."""
+    m, data = fp.model, mujoco.MjData(fp.model)
+    nv, J, d = m.nv, len(fp.dof_ids), fp.cfg.decimation
+    rows = nv + fp.vel_cols
+    A, B = np.zeros((2 * nv, 2 * nv)), np.zeros((2 * nv, m.nu))
+    G = np.empty((len(ticks), d, len(rows), J))
+    Phi = np.empty((len(ticks), len(rows), 2 * nv))
+    K = np.zeros((J, 2 * nv))
+    tau_ff = rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q)
+    targets = fp.substep_targets(rec.t, rec.q_target, np.zeros(J))
+    Cs, Bs = [None] * d, [None] * d
+    for i, k in enumerate(ticks):
+        data.qpos[:], data.qvel[:] = qpos[k], qvel[k]
+        K[np.arange(J), fp.dof_ids] = rec.kp[k]
+        K[np.arange(J), nv + fp.dof_ids] = rec.kd[k]
+        for s in range(d):
+            q, v = data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids]
+            data.ctrl[:] = np.clip(rec.kp[k] * (targets[k * d + s] - q) - rec.kd[k] * v + tau_ff[k],
+                                   -fp.effort_limit, fp.effort_limit)
+            mujoco.mj_forward(m, data)
+            mujoco.mjd_transitionFD(m, data, eps, 0, A, B, None, None)
+            Cs[s], Bs[s] = A - B @ K, B.copy()
+            mujoco.mj_step(m, data)
+        x = np.eye(2 * nv)  # product of the substeps after s
+        for s in range(d - 1, -1, -1):
+            G[i, s] = (x @ Bs[s])[rows]
+            x = x @ Cs[s]
+        Phi[i] = x[rows]
+    return G, Phi
+
+
+SMOOTHED_BASE = 0.25
+"""Share of the raw motion-capture noise variance left in the foot-consistent base state (least-squares weights)."""
+SIGMA_SMOOTH_TICKS = 25
+"""The twins' squared dtau are averaged over this many ticks per joint (the noise std moves with the pose)."""
+
+
+def _floating_sigma(fp, replayer, H, var, v_end, n, twins: int, seed: int = 7) -> np.ndarray:
+    """(n, J) noise std of dtau: twins of the recording (raw measurements plus calibrated sensor noise of every
+    group, through the same foot-consistent state estimate), antithetic pairs, one-tick predictions mapped by H
+    (their spread is the start-state part, contacts included), averaged over SIGMA_SMOOTH_TICKS ticks; plus
+    the end velocities' own noise through H (exact)."""
+    from omnixtreme.mismatch.floating import NOISE_GROUPS, group_width
+
+    rng = np.random.default_rng(seed)
+    J, T = replayer.rec.q.shape[1], replayer.rec.num_ticks
+    ticks = np.arange(n)
+    sq = np.zeros((n, J))
+    for _ in range(twins):
+        z = {g: rng.normal(0, np.sqrt(var[g]), (T, group_width(g, J))) for g in NOISE_GROUPS}
+        vp = replayer.run([], ticks, replayer.twin_starts(ticks, z)).qd_pred[:, 0]
+        vm = replayer.run([], ticks, replayer.twin_starts(ticks, {g: -x for g, x in z.items()})).qd_pred[:, 0]
+        sq += np.einsum("nij,nj->ni", H, (vp - vm) / 2) ** 2  # half the antithetic difference: one start error
+    kernel = np.ones(SIGMA_SMOOTH_TICKS) / SIGMA_SMOOTH_TICKS
+    start = np.stack([np.convolve(sq[:, j] / twins, kernel, mode="same") for j in range(J)], 1)
+    start /= np.convolve(np.ones(n), kernel, mode="same")[:, None]
+    end = np.einsum("nik,k->ni", H ** 2, v_end)
+    return np.sqrt(np.maximum(start + end, 1e-12))
+
+
+def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict | None = None,
+                             like: TorqueResidual | None = None, every: int = 1, twins: int = 3) -> TorqueResidual:
+    """dtau (n, J) of a floating-base recording against the floating plant (with `effects`), with its noise std.
+
+    The one-tick velocity error e (35 DOFs: base and joints) from measured (raw) start states is mapped to the
+    joint torques that explain it best in the noise metric: generalised least squares through the contact-aware
+    closed-loop response G (`floating_response`), H = (G^T S^-1 G)^-1 G^T S^-1 with S the covariance of e that
+    sensor noise alone gives (start-state noise of every group carried through the tick by Phi, plus the end
+    state's own velocity noise; `var` = calibrated variances of `floating.NOISE_GROUPS`). dtau's noise std is
+    sqrt(diag((G^T S^-1 G)^-1)). A torque error on one joint stays in that joint's column, as on the gantry;
+    the legs' internal forces (both feet on the floor) move little and get the low weight they deserve.
+    `every`: the response is linearised at every `every`-th tick only (the others are not valid: 4 transition
+    Jacobians per tick are the cost of this map)."""
+    from omnixtreme.mismatch.floating import FloatingReplayer
+
+    fp = plant.floating_twin()
+    replayer = (like.one_tick if like is not None
+                else FloatingReplayer(fp, rec, ReplayConfig(window_s=rec.control_dt), estimate=True))
+    one = replayer.run(list(effects))
+    e = -one.res_qd[:, 0]
+    n, J = e.shape[0], rec.q.shape[1]
+    if like is None:
+        signals = tick_signals(plant, rec)
+        signals.mass, signals.bias = floating_mass_and_bias(fp, replayer.qpos[:n], replayer.qvel[:n])
+        lin = np.arange(0, n, every)
+        G_sub = np.zeros((n, fp.cfg.decimation, 6 + J, J))
+        Phi = np.zeros((n, 6 + J, 2 * fp.model.nv))
+        G_sub[lin], Phi[lin] = floating_response(fp, replayer.qpos, replayer.qvel, rec, lin)
+        G_sub[np.setdiff1d(np.arange(n), lin)] = G_sub[lin[0]]  # placeholders (invalid ticks)
+        nv, b = fp.model.nv, fp.base_dof
+        # weights of the least squares: joint noise carried by the closed loop, the base state (re-estimated
+        # from the feet, so smoothed: SMOOTHED_BASE of the raw variance) likewise, and the end velocities' own
+        vx = np.zeros(2 * nv)
+        vx[b:b + 3], vx[b + 3:b + 6], vx[fp.dof_ids] = (SMOOTHED_BASE * var["base_pos"], SMOOTHED_BASE * var["base_rot"],
+                                                         var["q"])
+        vx[nv + b:nv + b + 3], vx[nv + b + 3:nv + b + 6], vx[nv + fp.dof_ids] = (
+            SMOOTHED_BASE * var["base_linvel"], SMOOTHED_BASE * var["base_angvel"], var["qd"])
+        v_end = np.concatenate([np.full(3, var["base_linvel"]), np.full(3, var["base_angvel"]), np.full(J, var["qd"])])
+        S = np.einsum("nik,k,njk->nij", Phi, vx, Phi) + np.diag(v_end)[None]
+        G = G_sub.sum(1)
+        SiG = np.linalg.solve(S, G)
+        H = np.einsum("nij,nkj->nik", np.linalg.inv(np.einsum("nki,nkj->nij", G, SiG)), SiG)
+        weights = np.einsum("nsjj->nsj", np.einsum("nik,nskj->nsij", H, G_sub))
+        sigma = _floating_sigma(fp, replayer, H, var, v_end, n, twins)
+        m = fp.model
+        rng = m.jnt_range[[m.joint(name).id for name in plant.robot.joint_names]]
+        near = (rec.q < rng[:, 0] + RANGE_MARGIN) | (rec.q > rng[:, 1] - RANGE_MARGIN)
+        valid = ~(near[:n] | near[1:n + 1])
+        valid[np.setdiff1d(np.arange(n), lin)] = False
+        q_std, qd_std = float(np.sqrt(var["q"])), float(np.sqrt(var["qd"]))
+        maps = (np.zeros((n, J)), np.zeros((n, J)))
+    else:
+        signals, H, valid, maps, weights, sigma = (like.signals, like.H, like.valid, like.noise_maps,
+                                                   like.substep_weights, like.sigma)
+        q_std, qd_std = like.q_std, like.qd_std
+    tau = np.einsum("nij,nj->ni", H, e)
+    return TorqueResidual(tau, sigma, valid, signals, fp, rec, H, replayer, one.qd_pred[:, 0], list(effects),
+                          q_std, qd_std, maps, weights, floating=True)
