@@ -36,7 +36,7 @@ from scipy.optimize import least_squares, minimize_scalar
 from scipy.stats import t as student_t
 
 from omnixtreme.mismatch.baseline import classic_fingerprints, localize
-from omnixtreme.mismatch.effects import make_effect
+from omnixtreme.mismatch.effects import LIBRARY, make_effect
 from omnixtreme.mismatch.fit import joint_costs, n_eff
 from omnixtreme.mismatch.floating import (MASS_BODIES, NOISE_GROUPS, UNIT_NOISE, FloatingPlant, FloatingReplayer,
                                           check_floating, group_width, hf_noise, joints_only, perturb)
@@ -383,6 +383,117 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
     return [c for c, _ in kept], [b for _, b in kept]
 
 
+FALLBACK_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "viscous_friction", "action_delay")
+"""Per-joint effects the replay fallback fits on a flagged joint (the actuator effects a double stance hides from
+the one-tick torque map; encoder_offset and armature are left to the torque-space screening)."""
+FALLBACK_JOINTS = 2
+"""Flagged joints fitted by the replay fallback, largest training replay cost (floor units) first."""
+FALLBACK_FLAG = 1.5
+"""A joint is flagged for the replay fallback where its training replay cost exceeds this many floor units
+(mean square over the twin floor's) and its RMSE the floor by min_excess_rad."""
+
+
+def _fallback_grid(effect: str, lo: float, hi: float) -> np.ndarray:
+    if effect in ("kp_scale", "kd_scale"):
+        return np.geomspace(max(lo, 0.3), min(hi, 3.0), 7)
+    return np.linspace(lo, hi, 6)[1:] if lo == 0 else np.linspace(lo, hi, 6)
+
+
+def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg, diag):
+    """Replay-based per-joint fallback (double stance): in double stance a leg joint's torque error becomes an
+    internal force between the legs, so the one-tick torque map drowns it in noise, while the 0.4-s window replay
+    sees it. For the joints whose training replay cost stays above the floor (FALLBACK_FLAG) with the claims so
+    far and that carry no claim, each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
+    replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit); the candidates are compared by
+    their training replay BIC and the best is claimed only under the floating rules: training and held-out
+    replay BIC both need it, it removes >= min_heldout_gain of its joint's held-out residual above the floor,
+    and its 95 % interval (held-out replay sandwich, clustered by window) excludes the null value.
+    Returns (claims (fit.Claim), their dBIC)."""
+    from omnixtreme.mismatch.fit import Claim, build_effects
+
+    robot, names = fp.robot, rp.rec.joint_names
+    whole_eff = [c.make(robot) for c in whole]
+    effs = lambda cl: whole_eff + build_effects(robot, cl)  # noqa: E731
+    cur = rp.run(effs(joint_claims), train)
+    cost_tr = joint_costs(cur, floor)[6:]
+    rmse = _rmse(cur.res_q)[6:]
+    claimed = {c.joint for c in joint_claims}
+    flagged = [j for j in np.argsort(-cost_tr) if cost_tr[j] > FALLBACK_FLAG
+               and rmse[j] - floor[6 + j] > cfg.min_excess_rad and j not in claimed][:FALLBACK_JOINTS]
+    if not flagged:
+        return [], []
+    base_cost = float(np.sum(joint_costs(cur, floor)))
+    n = n_eff(len(train))
+    options, mine = [], []
+    for j in flagged:
+        for e in FALLBACK_EFFECTS:
+            pname = LIBRARY[e].specs[0].name
+            blo, bhi = make_effect(e, robot, [int(j)]).bounds()
+            lo, hi = float(blo[0, j]), float(bhi[0, j])
+            f = lambda v, e=e, j=j, pname=pname: float(np.sum(joint_costs(  # noqa: E731
+                rp.run(effs(joint_claims + [Claim(e, int(j), {pname: float(v)})]), train), floor)))
+            grid = _fallback_grid(e, lo, hi)
+            vals = np.array([f(v) for v in grid])
+            i = int(np.argmin(vals))
+            a = grid[i - 1] if i > 0 else lo
+            b = grid[i + 1] if i + 1 < len(grid) else hi
+            sol = minimize_scalar(f, bounds=(a, b), method="bounded",
+                                  options={"xatol": 1e-3 * (hi - lo), "maxiter": 10})
+            v, c = (float(sol.x), float(sol.fun)) if sol.fun < vals[i] else (float(grid[i]), float(vals[i]))
+            bic = float(n * np.log(c / base_cost) + np.log(n))
+            options.append((bic, Claim(e, int(j), {pname: v})))
+            mine.append({"joint": names[j], "effect": e, "delta_bic": bic, "heldout_gain": float("nan"),
+                         "params": {pname: v}, "chosen": False})
+            diag.candidates.append(mine[-1])
+    options.sort(key=lambda o: o[0])
+    bic, c = options[0]
+    if len(options) > 1 and options[1][0] - bic < cfg.ambiguity_bic:
+        alt = options[1][1]
+        diag.notes.append(f"replay fallback: {c.effect} on {names[c.joint]} and {alt.effect} on {names[alt.joint]} "
+                          f"are hard to tell apart (training replay BIC {bic:.0f} vs {options[1][0]:.0f})")
+    full, less = rp.run(effs(joint_claims + [c])), rp.run(effs(joint_claims))
+    c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
+    c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
+    nt, nh = n_eff(len(train)), n_eff(len(held))
+    dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
+    held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
+    ex = excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
+    top = next(m for m in mine if m["effect"] == c.effect and m["joint"] == names[c.joint])
+    top["heldout_gain"] = ex
+    if not (dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain):
+        diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC "
+                          f"{dbic:.0f}, held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor "
+                          f"{ex:.0%})")
+        return [], []
+    # 95 % interval: Gauss-Newton sandwich of the held-out windows' replay residual (floor units), by window
+    pname = LIBRARY[c.effect].specs[0].name
+    v = c.params[pname]
+    blo, bhi = make_effect(c.effect, robot, [c.joint]).bounds()
+    lo, hi = float(blo[0, c.joint]), float(bhi[0, c.joint])
+    h = max(2e-2 * abs(v), 2e-3 * (hi - lo))
+    h = h if v + h <= hi else -h
+    resid = lambda cl: (rp.run(effs(joint_claims + [cl]), held).res_q / floor).reshape(-1, 35)  # noqa: E731
+    r = resid(c)
+    jac = (resid(Claim(c.effect, c.joint, {pname: v + h})) - r) / h
+    windows = np.repeat(held, rp.W)
+    info = float(np.sum(jac * jac))
+    score = np.array([np.sum(jac[windows == w] * r[windows == w]) for w in np.unique(windows)])
+    if info <= 1e-12:
+        c.ci = {pname: [lo, hi]}
+    else:
+        half = student_t.ppf(0.975, max(len(score) - 1, 1)) * np.sqrt(np.sum(score ** 2)) / info
+        c.ci = {pname: [float(max(v - half, lo)), float(min(v + half, hi))]}
+    null = float(make_effect(c.effect, robot, [c.joint]).null_params()[0, c.joint])
+    if c.ci[pname][0] <= null <= c.ci[pname][1]:
+        diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} dropped (its held-out interval "
+                          f"{c.ci[pname]} contains the null value {null:g})")
+        return [], []
+    top["chosen"] = True
+    diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} claimed (replay dBIC {dbic:.0f}, "
+                      f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor {ex:.0%})")
+    return [c], [dbic]
+
+
 def diagnose_floating(plant, rec: Recording, cfg):
     """The floating-base pipeline (see the module docstring); `cfg` is a diagnose.DiagnoseConfig."""
     from omnixtreme.mismatch.diagnose import Diagnosis
@@ -472,6 +583,8 @@ def diagnose_floating(plant, rec: Recording, cfg):
             kept.append(c)
     claims = kept
     joint_claims, joint_dbic = _per_joint_stage(plant, fp, rec, rp, var, claims, train, held, floor, cfg, diag)
+    extra, extra_dbic = _replay_joint_fallback(fp, rp, claims, joint_claims, train, held, floor, cfg, diag)
+    joint_claims, joint_dbic = joint_claims + extra, joint_dbic + extra_dbic
     from omnixtreme.mismatch.fit import build_effects
 
     joint_effects = build_effects(robot, joint_claims)
