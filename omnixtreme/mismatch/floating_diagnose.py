@@ -23,8 +23,11 @@ recording of the robot on the floor; the same selection, intervals and verdict l
 The whole-body held-out RMSE of report["fit"] is mostly start-state noise grown over the window (the true
 model removes 5-15 % of it on noise levels like the benchmark's); `Diagnosis.scores` adds the held-out gain
 above the noise floor and the gain on the DOFs the identified effect moves (its replay differs from the
-nominal one by more than the floor). Per-joint (actuator) effects are diagnosed from gantry recordings; on
-floating-base data they end up "unexplained", never named.
+nominal one by more than the floor).
+6. Per-joint effects: the gantry's torque-space screening on the floating one-tick torque residual
+   (`_per_joint_stage`), then a replay-based fallback (`_replay_joint_fallback`) for the joints whose window
+   replay stays above the floor without a claim: in double stance a leg joint's torque error is an internal
+   force between the legs that the one-tick map drowns in noise, while the 0.4-s replay sees it.
 """
 
 from __future__ import annotations
@@ -405,7 +408,8 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
     sees it. For the joints whose training replay cost stays above the floor (FALLBACK_FLAG) with the claims so
     far and that carry no claim, each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
     replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit); the candidates are compared by
-    their training replay BIC and the best is claimed only under the floating rules: training and held-out
+    their training replay BIC (whole robot, which must be < -delta_bic) and the best is claimed only under the
+    floating rules: training and held-out
     replay BIC both need it, it removes >= min_heldout_gain of its joint's held-out residual above the floor,
     and its 95 % interval (held-out replay sandwich, clustered by window) excludes the null value.
     Returns (claims (fit.Claim), their dBIC)."""
@@ -451,6 +455,10 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
         alt = options[1][1]
         diag.notes.append(f"replay fallback: {c.effect} on {names[c.joint]} and {alt.effect} on {names[alt.joint]} "
                           f"are hard to tell apart (training replay BIC {bic:.0f} vs {options[1][0]:.0f})")
+    if bic >= -cfg.delta_bic:  # the whole-robot training replay BIC must need it (a clean stance's ankle
+        diag.notes.append(f"replay fallback: best candidate {c.effect} {c.params} on {names[c.joint]} not claimed "
+                          f"(training replay BIC {bic:.0f})")  # reached -3 with kd_scale at 3.0 on seed 31)
+        return [], []
     full, less = rp.run(effs(joint_claims + [c])), rp.run(effs(joint_claims))
     c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
     c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
