@@ -24,13 +24,14 @@ UNIT_NOISE = {"q": 2e-4, "qd": 1e-2}
 """Noise levels [rad, rad/s] of the perturbed twins; the statistics are linear in the variances."""
 
 
-def _robust_uniform_variances(obs: np.ndarray, coef: np.ndarray, base: np.ndarray) -> np.ndarray:
-    """Solve obs[m, j] ~ base[m, j] + coef[m, k, j] var_k for two variances shared by all joints.
+def robust_variances(obs: np.ndarray, coef: np.ndarray, base: np.ndarray | float = 0.0,
+                     x0: np.ndarray | None = None) -> np.ndarray:
+    """Solve obs[m, j] ~ base[m, j] + coef[m, k, j] var_k for K variances shared by all columns j (joints, DOFs).
 
-    A mismatched joint only ever adds to its one-tick errors, so the fit is robust (soft-L1 on log ratios)
-    and repeated without joints far above the rest."""
+    A mismatched column only ever adds to its one-tick errors, so the fit is robust (soft-L1 on log ratios)
+    and repeated without columns far above the rest. x0: log variances to start from (default 0)."""
     keep = np.ones(obs.shape[1], dtype=bool)
-    x = np.log([UNIT_NOISE["q"] ** 2, UNIT_NOISE["qd"] ** 2])
+    x = np.zeros(coef.shape[1]) if x0 is None else np.asarray(x0, dtype=np.float64)
 
     def model(z):
         return base + np.einsum("mkj,k->mj", coef, np.exp(z))
@@ -75,7 +76,8 @@ def noise_floor(plant: Plant, rec: Recording, window_s: float, effects=(), noise
         data_one = np.array(one(Replayer(plant, rec, short).run(effects)))
         base = np.array(stats["clean"][0])
         coef = np.stack([(np.array(stats[k][0]) - base) / UNIT_NOISE[k] ** 2 for k in ("q", "qd")], 1)
-        var = np.broadcast_to(_robust_uniform_variances(data_one, np.maximum(coef, 0.0), base)[:, None], (2, J))
+        x0 = np.log([UNIT_NOISE["q"] ** 2, UNIT_NOISE["qd"] ** 2])
+        var = np.broadcast_to(robust_variances(data_one, np.maximum(coef, 0.0), base, x0)[:, None], (2, J))
     else:
         var = np.stack([np.asarray(noise["q_std"]) ** 2, np.asarray(noise["qd_std"]) ** 2]) * np.ones((2, J))
     floors = []

@@ -35,10 +35,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import minimize_scalar
 from scipy.stats import t as student_t
 
-from omnixtreme.mismatch.baseline import classic_fingerprints, localize
+from omnixtreme.mismatch.baseline import classic_fingerprints, localize, robust_variances
 from omnixtreme.mismatch.effects import LIBRARY, make_effect
 from omnixtreme.mismatch.fit import joint_costs, n_eff
 from omnixtreme.mismatch.floating import (MASS_BODIES, NOISE_GROUPS, UNIT_NOISE, FloatingPlant, FloatingReplayer,
@@ -87,21 +87,6 @@ class WholeBodyClaim:
         return {"body": self.body, "delta_kg": self.value} if self.effect == "mass_offset" else {"mu": self.value}
 
 
-def _robust_variances(obs: np.ndarray, coef: np.ndarray) -> np.ndarray:
-    """obs[m, d] ~ sum_k coef[m, k, d] var_k (mean squares per statistic m and DOF d; twins are exact, so
-    no base term). Soft-L1 on log ratios, repeated without DOFs far above the rest (a mismatch only adds)."""
-    keep = np.ones(obs.shape[1], dtype=bool)
-    x = np.zeros(coef.shape[1])  # log(var / unit var)
-    model = lambda z: np.einsum("mkd,k->md", coef, np.exp(z))  # noqa: E731
-    for _ in range(3):
-        fun = lambda z: (np.log(np.maximum(model(z), 1e-30)) - np.log(np.maximum(obs, 1e-30)))[:, keep].ravel()  # noqa: E731
-        x = least_squares(fun, x, loss="soft_l1", f_scale=0.1).x
-        dev = (np.log(np.maximum(obs, 1e-30)) - np.log(np.maximum(model(x), 1e-30))).max(0)
-        med = np.median(dev[keep])
-        keep = dev < med + 3 * (np.median(np.abs(dev[keep] - med)) + 0.02)
-    return np.exp(x)
-
-
 class OneTick:
     """One-tick predictions of a floating recording with its noise model (see the module docstring)."""
 
@@ -129,7 +114,7 @@ class OneTick:
             stat, c = cols[g]
             coef[0 if stat == "q" else 1, k, c] += UNIT_NOISE[g] ** 2  # the end state's own measurement noise
         obs = np.stack([np.mean((p0 - p_meas) ** 2, 0), np.mean((v0 - self.v_meas) ** 2, 0)])
-        scale = (_robust_variances(obs, coef) if var is None
+        scale = (robust_variances(obs, coef) if var is None
                  else np.array([var[g] / UNIT_NOISE[g] ** 2 for g in NOISE_GROUPS]))
         self.var = {g: float(scale[k] * UNIT_NOISE[g] ** 2) for k, g in enumerate(NOISE_GROUPS)}
         self.coef = coef
@@ -327,7 +312,7 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
 
     from omnixtreme.mismatch.fit import build_effects, fit_claims, heldout_intervals, null_inside_ci
     from omnixtreme.mismatch.fit import Claim
-    from omnixtreme.mismatch.screening import ScreenConfig, screen
+    from omnixtreme.mismatch.screening import screen
     from omnixtreme.mismatch.torque_space import floating_torque_residual
 
     robot, names = fp.robot, rec.joint_names
