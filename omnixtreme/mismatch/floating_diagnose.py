@@ -343,12 +343,7 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
         keep, dbics = [], []
         for i, c in enumerate(claims):
             less = run(claims[:i] + claims[i + 1:])
-            c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
-            c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
-            nt, nh = n_eff(len(train)), n_eff(len(held))
-            dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
-            held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
-            ex = excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
+            dbic, held_dbic, ex = _joint_claim_scores(full, less, train, held, floor, c)
             ok = dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain
             if not ok:
                 diag.notes.append(f"{names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC {dbic:.0f}, "
@@ -385,6 +380,17 @@ def _fallback_grid(effect: str, lo: float, hi: float) -> np.ndarray:
     if effect in ("kp_scale", "kd_scale"):
         return np.geomspace(max(lo, 0.3), min(hi, 3.0), 7)
     return np.linspace(lo, hi, 6)[1:] if lo == 0 else np.linspace(lo, hi, 6)
+
+
+def _joint_claim_scores(full, less, train, held, floor, c) -> tuple[float, float, float]:
+    """A per-joint claim's training and held-out window-replay dBIC (with vs without it) and the share of its
+    joint's held-out residual above the floor that it removes."""
+    c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
+    c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
+    nt, nh = n_eff(len(train)), n_eff(len(held))
+    dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
+    held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
+    return dbic, held_dbic, excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
 
 
 def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg, diag):
@@ -445,12 +451,7 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
                           f"(training replay BIC {bic:.0f})")  # reached -3 with kd_scale at 3.0 on seed 31)
         return [], []
     full, less = rp.run(effs(joint_claims + [c])), rp.run(effs(joint_claims))
-    c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
-    c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
-    nt, nh = n_eff(len(train)), n_eff(len(held))
-    dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
-    held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
-    ex = excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
+    dbic, held_dbic, ex = _joint_claim_scores(full, less, train, held, floor, c)
     top = next(m for m in mine if m["effect"] == c.effect and m["joint"] == names[c.joint])
     top["heldout_gain"] = ex
     if not (dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain):
