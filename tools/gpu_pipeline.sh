@@ -148,7 +148,7 @@ expert_ab)
   tar czf "$OUT/expert_ab.tgz" outputs/expert_ab_*/{history.json,summary.json}
   ;;
 bench)
-  PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -x -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
+  PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
     tests/envs/test_graphed_step.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
   for c in false true; do
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
