@@ -1,6 +1,8 @@
 """CLI: python -m omnixtreme.deploy policy=<policy.onnx> motion=<clip> [actuator=envelope physics_dt=0.005
         threads=2 seed=0 start_frame=0 max_steps=N termination_scale=1.0 realtime=false clip=0
         recording=<out.npz> out=<summary.json>]
+     python -m omnixtreme.deploy eval policy=<policy.onnx> motion=<clip | folder> out=<dir> [seeds=3
+        actuator=envelope compare=<training-sim eval.json>]   (omnixtreme/deploy/evaluate.py)
 
 Sim2sim: the 50 Hz loop (omnixtreme/deploy/loop.py) on classic CPU MuJoCo with the actuator model before
 every physics substep; prints MPJPE [mm], success and the policy's per-step latency, writes the run in the
@@ -16,8 +18,43 @@ KEYS = {"policy", "motion", "actuator", "physics_dt", "threads", "seed", "start_
         "termination_scale", "realtime", "clip", "recording", "out"}
 
 
+EVAL_KEYS = {"policy", "motion", "seeds", "actuator", "physics_dt", "threads", "compare", "out"}
+
+
+def main_eval(argv: list[str]) -> int:
+    kv = {}
+    for a in argv:
+        k, sep, v = a.partition("=")
+        if not sep or k not in EVAL_KEYS:
+            print(f"config error: unknown argument '{a}' (eval takes {sorted(EVAL_KEYS)})", file=sys.stderr)
+            return 2
+        kv[k] = v
+    for key in ("policy", "motion", "out"):
+        if key not in kv:
+            print(f"config error: eval needs {key}=", file=sys.stderr)
+            return 2
+    for key in ("policy", "motion", "compare"):
+        if key in kv and not Path(kv[key]).exists():
+            print(f"config error: {key}: '{kv[key]}' does not exist", file=sys.stderr)
+            return 2
+    from omnixtreme.deploy.evaluate import attach_training_sim, evaluate_sim2sim, write
+
+    result = evaluate_sim2sim(kv["policy"], kv["motion"], seeds=int(kv.get("seeds", 3)),
+                              actuator=kv.get("actuator", "envelope"), physics_dt=float(kv.get("physics_dt", 0.005)),
+                              threads=int(kv.get("threads", 2)))
+    if "compare" in kv:
+        attach_training_sim(result, kv["compare"])
+    out = write(result, kv["out"], "python -m omnixtreme.deploy eval " + " ".join(argv))
+    a = result["aggregate"]
+    print(f"sim2sim eval: {len(result['clips'])} clips x {result['seeds']} seeds, MPJPE {a['mpjpe_mm']:.1f} mm, "
+          f"success {100 * a['success']:.1f} % -> {out}/sim2sim.json")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "eval":
+        return main_eval(argv[1:])
     kv = {}
     for a in argv:
         k, sep, v = a.partition("=")

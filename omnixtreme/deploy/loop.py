@@ -179,12 +179,13 @@ class DeployLoop:
 def run_sim2sim(policy_path: str | Path, motion_path: str | Path, robot: RobotConfig | None = None,
                 actuator: str = "envelope", physics_dt: float = 0.005, threads: int | None = 2,
                 cfg: DeployConfig | None = None, clip: int = 0, recording: str | Path | None = None) -> dict:
-    """Load the ONNX policy and the clip, run the loop on the MuJoCo plant; returns the summary (no arrays)."""
+    """Load the ONNX policy and the clip, run the loop on the MuJoCo plant; returns the summary (no arrays).
+    `policy_path` may also be a loaded policy (anything with `run(**inputs)` and `metadata`, e.g. a wrapper)."""
     from omnixtreme.motion import MotionLibrary
     from omnixtreme.robot import load_robot
 
     robot = robot or load_robot()
-    policy = OnnxPolicy(policy_path, threads=threads)
+    policy = policy_path if hasattr(policy_path, "run") else OnnxPolicy(policy_path, threads=threads)
     dt = float(policy.metadata["control_dt"])
     motion = MotionLibrary.load(motion_path, robot, "cpu", control_dt=dt)
     backend = MuJoCoBackend(robot, actuator, physics_dt, dt)
@@ -194,7 +195,7 @@ def run_sim2sim(policy_path: str | Path, motion_path: str | Path, robot: RobotCo
     if recording is not None:
         result["recording_file"] = str(loop.save_recording(result, recording))
     result.pop("recording")
-    result.update(policy=str(policy_path), motion=str(motion.clip_names[clip]), actuator=actuator,
+    result.update(policy=str(policy.path), motion=str(motion.clip_names[clip]), actuator=actuator,
                   physics_dt=physics_dt, control_dt=dt, threads=threads)
     return result
 

@@ -1,11 +1,15 @@
 """CLI: python -m omnixtreme.export checkpoint=<student run | student_<it>.pt | residual run/file> out=policy.onnx
         python -m omnixtreme.export bench policy=<policy.onnx> | checkpoint=<...> [motion=<clip>] [steps=300]
                                           [rollout_s=8] [out=docs/results/latency.json] [weights="what the weights are"] [note="..."]
+        python -m omnixtreme.export parity checkpoint=<...> policy=<its .onnx> [motion=<clip>] [steps=200] [out=<json>]
 
 export: one ONNX deploy graph (see omnixtreme/export/graph.py) with its metadata.
 bench:  onnxruntime p50/p99 per control step (batch 1) on 1 and 2 threads for the fp32 graph and its dynamic
         int8 quantisation, plus each one's tracking MPJPE / success in the CPU sim2sim loop on `motion`
-        (default: the synthetic squat clip); writes <out> (JSON) and the .md beside it."""
+        (default: the synthetic squat clip); writes <out> (JSON) and the .md beside it. With checkpoint= it also
+        runs `parity` on the fp32 graph.
+parity: onnxruntime vs torch on the checkpoint's own weights, random inputs and the inputs of one deploy-loop
+        run (max |diff| per output, tolerance 1e-5); exit status 1 when it fails."""
 
 from __future__ import annotations
 
@@ -35,6 +39,23 @@ def main(argv: list[str] | None = None) -> int:
         result = run_bench(**kv)
         print(result["table"])
         return 0
+    if argv and argv[0] == "parity":
+        import json
+
+        from omnixtreme.config import resolve_motion_path
+        from omnixtreme.export.parity import check_parity
+
+        kv = _parse(argv[1:], {"checkpoint", "policy", "motion", "steps", "out"})
+        if "checkpoint" not in kv or "policy" not in kv:
+            raise SystemExit(f"config error: parity needs checkpoint=<...> and policy=<its .onnx>\n{__doc__}")
+        motion = resolve_motion_path(kv.get("motion", "data/motions/synthetic/squat.csv"))
+        result = check_parity(kv["checkpoint"], kv["policy"], motion, max_steps=int(kv.get("steps", 200)))
+        text = json.dumps(result, indent=2)
+        if "out" in kv:
+            Path(kv["out"]).parent.mkdir(parents=True, exist_ok=True)
+            Path(kv["out"]).write_text(text)
+        print(text)
+        return 0 if result["passed"] else 1
     kv = _parse(argv, {"checkpoint", "out"})
     if "checkpoint" not in kv or "out" not in kv:
         print(f"config error: checkpoint= and out= are required\n{__doc__}", file=sys.stderr)

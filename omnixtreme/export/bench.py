@@ -75,6 +75,11 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
     steps = int(steps)
     max_steps = int(round(float(rollout_s) / float(meta["control_dt"])))
 
+    parity = None
+    if checkpoint is not None:  # the shipped weights themselves, before timing anything
+        from omnixtreme.export.parity import check_parity
+
+        parity = check_parity(checkpoint, fp32, motion, max_steps=max_steps)
     load_before = os.getloadavg()
     variants = {}
     for name, path in (("fp32", fp32), ("int8", int8)):
@@ -102,7 +107,7 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
         "onnxruntime": __import__("onnxruntime").__version__, "source": meta["source"],
         "weights": weights or meta["source"], "flow_params": meta["flow_params"],
         "residual_params": meta.get("residual_params", 0), "motion": motion, "rollout_steps": max_steps,
-        "variants": variants, "int8_vs_fp32_action_max_abs": float(np.abs(a32 - a8).max()),
+        "variants": variants, "parity_fp32": parity, "int8_vs_fp32_action_max_abs": float(np.abs(a32 - a8).max()),
         "int8_minus_fp32_mpjpe_mm": (m8 - m32) if (m8 is not None and m32 is not None) else None,
         "goal": {"p99_2threads_ms": 5.0, "int8_mpjpe_within_mm": 1.0},
         "load_average_1m_before_after": [load_before[0], os.getloadavg()[0]], "note": note,
@@ -141,6 +146,11 @@ def markdown(r: dict) -> str:
               f"{r['int8_vs_fp32_action_max_abs']:.4f}." if d is not None else "",
               f"Goal: p99 ≤ {r['goal']['p99_2threads_ms']} ms on 2 threads; int8 within "
               f"{r['goal']['int8_mpjpe_within_mm']} mm MPJPE of fp32.", ""]
+    p = r.get("parity_fp32")
+    if p:
+        lines += [f"onnxruntime vs torch on these weights (fp32 graph): max |diff| {p['max_abs_diff']:.1e} over all "
+                  f"outputs ({p['random']['batch']} random inputs; {p['recorded']['steps']} recorded deploy-loop "
+                  f"steps); tolerance {p['tolerance']:g}: {'passed' if p['passed'] else 'FAILED'}.", ""]
     if r.get("note"):
         lines += [f"Note: {r['note']}", ""]
     return "\n".join(lines)

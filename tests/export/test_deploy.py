@@ -101,3 +101,28 @@ def test_deploy_cli(motion, onnx_policy, tmp_path):
     bad = subprocess.run([sys.executable, "-m", "omnixtreme.deploy", "policy=nothing.onnx", f"motion={SQUAT}"],
                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "policy" in bad.stderr
+
+
+def test_sim2sim_eval_per_clip_and_seed_beside_training_sim(onnx_policy, tmp_path):
+    import json
+
+    from omnixtreme.deploy.evaluate import attach_training_sim, evaluate_sim2sim, write
+
+    result = evaluate_sim2sim(onnx_policy, SQUAT, seeds=2, progress=False)
+    (clip,) = result["clips"]
+    assert [r["seed"] for r in clip["runs"]] == [0, 1] and all(r["steps"] > 0 for r in clip["runs"])
+    assert clip["mpjpe_mm"] == pytest.approx(np.mean([r["mpjpe_mm"] for r in clip["runs"]]))
+    assert result["aggregate"]["success"] == clip["success"]
+    ev = tmp_path / "eval.json"  # a training-sim eval of the same clip, as omnixtreme.eval writes it
+    ev.write_text(json.dumps({"settings": {"dr": "none"}, "clips": [{"clip": "squat", "mpjpe_mm": 12.5,
+                                                                       "success": 0.75}],
+                              "aggregate": {"mpjpe_mm": 12.5, "median_mpjpe_mm": 12.5, "success": 0.75}}))
+    attach_training_sim(result, ev)
+    assert clip["training_sim"] == {"mpjpe_mm": 12.5, "success": 0.75}
+    out = write(result, tmp_path / "s2s", "cmd")
+    md = (out / "sim2sim.md").read_text()
+    assert "| squat | " in md and "12.5 | 75.0 |" in md
+    assert json.loads((out / "sim2sim.json").read_text())["command"] == "cmd"
+    bad = subprocess.run([sys.executable, "-m", "omnixtreme.deploy", "eval", f"policy={onnx_policy}",
+                          f"motion={SQUAT}"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "out=" in bad.stderr
