@@ -25,7 +25,10 @@ gpu-pack:
 # The committed tree as one tar (git-ignored .gpuC/) for tools/gpu_pipeline.sh runs: the device copies the
 # working tree, and a half-edited file there would spoil a scarce GPU call.
 gpu-snapshot:
-	mkdir -p .gpuC && git archive --format=tar HEAD -o .gpuC/src.tar && ls -la .gpuC/src.tar
+	mkdir -p .gpuC && git archive --format=tar HEAD -o .gpuC/src.tar
+	# the motions travel compressed (2.4 MB instead of 8.7): part A + the tree + .gpuC must stay under 64 MiB
+	[ -d shared_motions ] || cp -r ../shared/motions shared_motions
+	tar cJf .gpuC/motions.tar.xz shared_motions && ls -la .gpuC
 
 clean:
 	rm -rf outputs multirun data/cache .pytest_cache

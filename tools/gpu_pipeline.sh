@@ -7,7 +7,8 @@
 #             multi-motion PPO side by side ($MIN each), evals
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
-#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on
+#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on, then
+#             tools/env_profile.py (GPU time of one env step by phase and kernel)
 #   teacher   ExBody2 teacher (privileged PPO, reward=exbody2, motor-strength DR) on $CLIPS for $MIN minutes, and
 #             beside it the CVAE motion synthesis on all of shared_motions
 #   students  ExBody2 students from that teacher side by side ($MIN each): H=10 DAgger, H=10 without DAgger,
@@ -154,6 +155,9 @@ bench)
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
       compile=$c motion=shared_motions out="$OUT/bench_compile_$c.json" 2>&1 | log 4
   done
+  # where the step's GPU time goes (eager step, phases and kernels): what to cut next
+  python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \
+    --out "$OUT/env_profile.json" 2>&1 | log 30
   ;;
 *) echo "unknown phase $PHASE" >&2; exit 2 ;;
 esac
