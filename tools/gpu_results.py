@@ -194,7 +194,10 @@ def distill(root: Path, device: str, notes: str = "") -> tuple[dict, str]:
     return result, "\n".join(md) + "\n"
 
 
-def residual(root: Path, device: str) -> tuple[dict, str]:
+def residual(root: Path, device: str, notes: str = "", sim2sim: Path | None = None,
+             parity: Path | None = None) -> tuple[dict, str]:
+    """Tab. IV + Tab. II "+ residual"; with `sim2sim` (a `deploy eval` sim2sim.json of the exported residual) and
+    `parity` (an `export parity` JSON) also the deployment rows, run on the CPU from the slim checkpoint."""
     out = root / "outputs"
     ablations = [("flow pretrain (no residual)", "distill_flow_gpu"), ("+ residual (full)", "residual_full"),
                  ("+ residual w/o motor constraints", "residual_no_motor"),
@@ -228,6 +231,29 @@ def residual(root: Path, device: str) -> tuple[dict, str]:
     if result["tab2"]["flow pretrain"]:
         md.append(_table_row("flow pretrain", result["tab2"]["flow pretrain"]))
     md.append(_table_row("+ residual", result["tab2"]["+ residual"]))
+    result["notes"] = notes
+    if notes:
+        md[4:4] = [notes, ""]
+    if sim2sim is not None:
+        s2s = result["sim2sim"] = _load(sim2sim)
+        md += ["", f"## Sim2sim of the exported graph (`{s2s['command']}`)", "",
+               f"ONNX graph of the full residual on the CPU plant (classic MuJoCo, actuator `{s2s['actuator']}`, "
+               f"{1 / s2s['physics_dt']:.0f} Hz physics, no DR, no observation noise), {s2s['seeds']} seeds per clip, "
+               "whole clip; beside it the same checkpoint in the training env (MuJoCo-Warp) under the same "
+               "conditions" + (f": `{s2s['training_sim']['eval_json']}`" if s2s.get("training_sim") else "") + ".", "",
+               "| clip | sim2sim MPJPE [mm] | sim2sim success [%] | training sim MPJPE [mm] | training sim success [%] |",
+               "|---|---:|---:|---:|---:|"]
+        for c in s2s["clips"] + [{"clip": "**aggregate**", **s2s["aggregate"],
+                                  "training_sim": (s2s.get("training_sim") or {}).get("aggregate")}]:
+            t = c.get("training_sim") or {}
+            md.append(f"| {Path(c['clip']).stem if c['clip'][0] != '*' else c['clip']} | {_fmt(c['mpjpe_mm'])} | "
+                      f"{_fmt(c['success'], 1, 100.0)} | {_fmt(t.get('mpjpe_mm'))} | {_fmt(t.get('success'), 1, 100.0)} |")
+    if parity is not None:
+        par = result["parity"] = _load(parity)
+        md += ["", f"ONNX parity on these weights (`python -m omnixtreme.export parity`): max |onnxruntime − torch| "
+               f"{par['max_abs_diff']:.1e} over all outputs ({par['random']['batch']} random inputs, "
+               f"{par['recorded']['steps']} recorded deploy-loop steps on `{Path(par['recorded']['motion']).name}`); "
+               f"tolerance {par['tolerance']:g}: {'passed' if par['passed'] else 'FAILED'}."]
     return result, "\n".join(md) + "\n"
 
 
@@ -354,6 +380,8 @@ def main() -> None:
     parser.add_argument("--eval-json", type=Path, help="experts: an eval.json to use instead of the run's own")
     parser.add_argument("--eval-command", help="experts: the command that wrote --eval-json")
     parser.add_argument("--notes", default="", help="a paragraph for the markdown and the JSON")
+    parser.add_argument("--sim2sim", type=Path, help="residual: a `deploy eval` sim2sim.json of the exported policy")
+    parser.add_argument("--parity", type=Path, help="residual: an `export parity` JSON of the exported policy")
     args = parser.parse_args()
     if args.phase == "experts":
         if args.eval_json and args.eval_command:
@@ -362,7 +390,7 @@ def main() -> None:
             args.eval_json.write_text(json.dumps(data, indent=2) + "\n")
         result, md = experts(args.root, args.device, args.eval_json, args.notes)
     else:
-        result, md = ({"distill": partial(distill, notes=args.notes), "residual": residual,
+        result, md = ({"distill": partial(distill, notes=args.notes), "residual": partial(residual, notes=args.notes, sim2sim=args.sim2sim, parity=args.parity),
                        "expert_ab": expert_ab, "exbody2": partial(exbody2, notes=args.notes)}[args.phase]
                       (args.root, args.device))
     args.out.mkdir(parents=True, exist_ok=True)

@@ -60,3 +60,31 @@ def test_exbody2_table_rows_per_policy(tmp_path):
     assert "| teacher (privileged PPO) | 50.0 | 50.0 | 0.321 |" in md
     assert "| student H=0, DAgger | 52.0 |" in md and "| 12 |" in md
     assert "no DAgger" not in md  # runs that did not happen get no row
+
+
+def test_residual_tables_with_sim2sim_and_parity(tmp_path):
+    out = tmp_path / "outputs"
+    runs = ("distill_flow_gpu", "residual_full", "residual_no_motor", "residual_no_dr", "residual_no_power")
+    for i, run in enumerate(runs):
+        _eval(out / "eval_res" / run, 90.0 - i, 0.1)
+        (out / run).mkdir(parents=True)
+        (out / run / "summary.json").write_text(json.dumps({"iterations": 100 + i}))
+    _eval(out / "eval_res" / "residual_full_train", 70.0, 0.4)
+    _eval(out / "eval" / "distill_flow_gpu", 72.0, 0.45)
+    s2s = tmp_path / "sim2sim.json"
+    s2s.write_text(json.dumps({
+        "command": "python -m omnixtreme.deploy eval x", "actuator": "envelope", "physics_dt": 0.005, "seeds": 3,
+        "clips": [{"clip": "walk__a", "mpjpe_mm": 51.5, "success": 1.0,
+                   "training_sim": {"mpjpe_mm": 50.9, "success": 2 / 3}}],
+        "aggregate": {"mpjpe_mm": 51.5, "success": 1.0},
+        "training_sim": {"eval_json": "e.json", "aggregate": {"mpjpe_mm": 50.9, "success": 2 / 3}}}))
+    par = tmp_path / "parity.json"
+    par.write_text(json.dumps({"max_abs_diff": 5.4e-7, "tolerance": 1e-5, "passed": True, "random": {"batch": 64},
+                               "recorded": {"steps": 176, "motion": "clips/jump.csv"}}))
+    md = _run("residual", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs", "--notes", "A note.",
+              "--sim2sim", s2s, "--parity", par)
+    assert "| + residual (full) | 89.0 |" in md and "| 101 |" in md and "| + residual | 70.0 |" in md
+    assert "A note." in md and "| walk__a | 51.5 | 100.0 | 50.9 | 66.7 |" in md
+    assert "| **aggregate** | 51.5 | 100.0 | 50.9 | 66.7 |" in md and "5.4e-07" in md and "passed" in md
+    data = json.loads((tmp_path / "docs" / "residual.json").read_text())
+    assert data["sim2sim"]["seeds"] == 3 and data["parity"]["passed"] and data["notes"] == "A note."
