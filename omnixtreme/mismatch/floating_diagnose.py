@@ -27,7 +27,9 @@ nominal one by more than the floor).
 6. Per-joint effects: the gantry's torque-space screening on the floating one-tick torque residual
    (`_per_joint_stage`), then a replay-based fallback (`_replay_joint_fallback`) for the joints whose window
    replay stays above the floor without a claim: in double stance a leg joint's torque error is an internal
-   force between the legs that the one-tick map drowns in noise, while the 0.4-s replay sees it.
+   force between the legs that the one-tick map drowns in noise, while the 0.4-s replay sees it. A fallback
+   candidate's held-out residual is measured against its own twin floor (a damping or stiffness gain shrinks
+   how its replay grows start-state noise, which against the nominal floor would pass for explained residual).
 """
 
 from __future__ import annotations
@@ -382,27 +384,38 @@ def _fallback_grid(effect: str, lo: float, hi: float) -> np.ndarray:
     return np.linspace(lo, hi, 6)[1:] if lo == 0 else np.linspace(lo, hi, 6)
 
 
-def _joint_claim_scores(full, less, train, held, floor, c) -> tuple[float, float, float]:
-    """A per-joint claim's training and held-out window-replay dBIC (with vs without it) and the share of its
-    joint's held-out residual above the floor that it removes."""
+def _joint_claim_scores(full, less, train, held, floor, c, floor_full=None) -> tuple[float, float, float]:
+    """A per-joint claim's training and held-out window-replay dBIC (with vs without it; per DOF, so the floor
+    cancels) and the share of its joint's held-out residual above the floor that it removes. `floor_full`: the
+    floor of the model with the claim (its own twins), against which its residual is measured (default `floor`)."""
+    floor_full = floor if floor_full is None else floor_full
     c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
     c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
     nt, nh = n_eff(len(train)), n_eff(len(held))
     dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
     held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
-    return dbic, held_dbic, excess_gain(c_he[[6 + c.joint]], w_he[[6 + c.joint]])
+    own = joint_costs(_take(full, held), floor_full)
+    return dbic, held_dbic, excess_gain(own[[6 + c.joint]], w_he[[6 + c.joint]])
 
 
-def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg, diag):
+def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor, cfg, diag):
     """Replay-based per-joint fallback (double stance): in double stance a leg joint's torque error becomes an
     internal force between the legs, so the one-tick torque map drowns it in noise, while the 0.4-s window replay
     sees it. For the joints whose training replay cost stays above the floor (FALLBACK_FLAG) with the claims so
     far and that carry no claim, each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
-    replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit); the candidates are compared by
-    their training replay BIC (whole robot, which must be < -delta_bic) and the best is claimed only under the
-    floating rules: training and held-out
-    replay BIC both need it, it removes >= min_heldout_gain of its joint's held-out residual above the floor,
-    and its 95 % interval (held-out replay sandwich, clustered by window) excludes the null value.
+    replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). The candidates are ranked by their
+    training replay BIC (per DOF, as every floating claim rule; a BIC of the 35 DOFs' pooled cost dilutes one
+    joint's evidence ~35-fold: -1 for the seed-31 shoulder delay whose own joint's BIC was -83) and the best is
+    claimed only under the floating rules: training and held-out replay BIC both need it, it removes
+    >= min_heldout_gain of its joint's held-out residual above the floor, and its 95 % interval (held-out replay
+    sandwich, clustered by window) excludes the null value.
+
+    The held-out residual with the candidate is measured against the candidate's own twin floor (`_twin_floor`
+    with the candidate in the model): on a standing robot the 0.4-s replay residual is mostly start-state noise
+    grown through the stance, and an effect that damps or stiffens a joint (kd_scale 3 on a stance ankle) shrinks
+    how its own replay grows that noise. Against the nominal floor that shows as residual removed although the
+    data hold no mismatch (clean control 7 of seed 31: the ankle's cost fell 1.57 -> 0.87 nominal floors, while
+    the candidate's own floor is 0.69 of the nominal one and its cost against it 1.80).
     Returns (claims (fit.Claim), their dBIC)."""
     from omnixtreme.mismatch.fit import Claim, build_effects
 
@@ -410,14 +423,14 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
     whole_eff = [c.make(robot) for c in whole]
     effs = lambda cl: whole_eff + build_effects(robot, cl)  # noqa: E731
     cur = rp.run(effs(joint_claims), train)
-    cost_tr = joint_costs(cur, floor)[6:]
+    cur_costs = joint_costs(cur, floor)
+    cost_tr = cur_costs[6:]
     rmse = _rmse(cur.res_q)[6:]
     claimed = {c.joint for c in joint_claims}
     flagged = [j for j in np.argsort(-cost_tr) if cost_tr[j] > FALLBACK_FLAG
                and rmse[j] - floor[6 + j] > cfg.min_excess_rad and j not in claimed][:FALLBACK_JOINTS]
     if not flagged:
         return [], []
-    base_cost = float(np.sum(joint_costs(cur, floor)))
     n = n_eff(len(train))
     options, mine = [], []
     for j in flagged:
@@ -425,8 +438,15 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
             pname = LIBRARY[e].specs[0].name
             blo, bhi = make_effect(e, robot, [int(j)]).bounds()
             lo, hi = float(blo[0, j]), float(bhi[0, j])
-            f = lambda v, e=e, j=j, pname=pname: float(np.sum(joint_costs(  # noqa: E731
-                rp.run(effs(joint_claims + [Claim(e, int(j), {pname: float(v)})]), train), floor)))
+            seen: dict = {}
+
+            def costs(v, e=e, j=j, pname=pname, seen=seen):
+                v = float(v)
+                if v not in seen:
+                    seen[v] = joint_costs(rp.run(effs(joint_claims + [Claim(e, int(j), {pname: v})]), train), floor)
+                return seen[v]
+
+            f = lambda v, costs=costs: float(np.sum(costs(v)))  # noqa: E731
             grid = _fallback_grid(e, lo, hi)
             vals = np.array([f(v) for v in grid])
             i = int(np.argmin(vals))
@@ -434,32 +454,45 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
             b = grid[i + 1] if i + 1 < len(grid) else hi
             sol = minimize_scalar(f, bounds=(a, b), method="bounded",
                                   options={"xatol": 1e-3 * (hi - lo), "maxiter": 10})
-            v, c = (float(sol.x), float(sol.fun)) if sol.fun < vals[i] else (float(grid[i]), float(vals[i]))
-            bic = float(n * np.log(c / base_cost) + np.log(n))
+            v = float(sol.x) if sol.fun < vals[i] else float(grid[i])
+            bic = float(n * np.sum(np.log(costs(v) / cur_costs)) + np.log(n))
             options.append((bic, Claim(e, int(j), {pname: v})))
             mine.append({"joint": names[j], "effect": e, "delta_bic": bic, "heldout_gain": float("nan"),
                          "params": {pname: v}, "chosen": False})
             diag.candidates.append(mine[-1])
     options.sort(key=lambda o: o[0])
-    bic, c = options[0]
-    if len(options) > 1 and options[1][0] - bic < cfg.ambiguity_bic:
-        alt = options[1][1]
+    if len(options) > 1 and options[1][0] - options[0][0] < cfg.ambiguity_bic:
+        c, alt = options[0][1], options[1][1]
         diag.notes.append(f"replay fallback: {c.effect} on {names[c.joint]} and {alt.effect} on {names[alt.joint]} "
-                          f"are hard to tell apart (training replay BIC {bic:.0f} vs {options[1][0]:.0f})")
-    if bic >= -cfg.delta_bic:  # the whole-robot training replay BIC must need it (a clean stance's ankle
+                          f"are hard to tell apart (training replay BIC {options[0][0]:.0f} vs {options[1][0]:.0f})")
+    bic, c = options[0]
+    if bic >= -cfg.delta_bic:
         diag.notes.append(f"replay fallback: best candidate {c.effect} {c.params} on {names[c.joint]} not claimed "
-                          f"(training replay BIC {bic:.0f})")  # reached -3 with kd_scale at 3.0 on seed 31)
+                          f"(training replay BIC {bic:.0f})")
         return [], []
-    full, less = rp.run(effs(joint_claims + [c])), rp.run(effs(joint_claims))
-    dbic, held_dbic, ex = _joint_claim_scores(full, less, train, held, floor, c)
+    got = _fallback_claim(fp, rp, var, effs, joint_claims, c, rp.run(effs(joint_claims)), train, held, floor, cfg,
+                          diag, mine)
+    return got or ([], [])
+
+
+def _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor, cfg, diag, mine):
+    """The floating claim rules for one fallback candidate (see `_replay_joint_fallback`); fills c.ci.
+    Returns ([c], [dBIC]) if it is claimed, else None."""
+    robot, names = fp.robot, rp.rec.joint_names
+    full = rp.run(effs(joint_claims + [c]))
+    own_floor = _twin_floor(rp, var, effs(joint_claims + [c]), full)
+    dbic, held_dbic, ex = _joint_claim_scores(full, less, train, held, floor, c, own_floor)
     top = next(m for m in mine if m["effect"] == c.effect and m["joint"] == names[c.joint])
     top["heldout_gain"] = ex
+    own = f"its own floor {own_floor[6 + c.joint] / floor[6 + c.joint]:.2f} of the nominal one"
     if not (dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain):
         diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC "
-                          f"{dbic:.0f}, held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor "
-                          f"{ex:.0%})")
-        return [], []
+                          f"{dbic:.0f}, held-out dBIC {held_dbic:.0f}, its joint's held-out gain above its own floor "
+                          f"{ex:.0%}, {own})")
+        return None
     # 95 % interval: Gauss-Newton sandwich of the held-out windows' replay residual (floor units), by window
+    from omnixtreme.mismatch.fit import Claim
+
     pname = LIBRARY[c.effect].specs[0].name
     v = c.params[pname]
     blo, bhi = make_effect(c.effect, robot, [c.joint]).bounds()
@@ -481,10 +514,10 @@ def _replay_joint_fallback(fp, rp, whole, joint_claims, train, held, floor, cfg,
     if c.ci[pname][0] <= null <= c.ci[pname][1]:
         diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} dropped (its held-out interval "
                           f"{c.ci[pname]} contains the null value {null:g})")
-        return [], []
+        return None
     top["chosen"] = True
     diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} claimed (replay dBIC {dbic:.0f}, "
-                      f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor {ex:.0%})")
+                      f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above its own floor {ex:.0%}, {own})")
     return [c], [dbic]
 
 
@@ -577,7 +610,7 @@ def diagnose_floating(plant, rec: Recording, cfg):
             kept.append(c)
     claims = kept
     joint_claims, joint_dbic = _per_joint_stage(plant, fp, rec, rp, var, claims, train, held, floor, cfg, diag)
-    extra, extra_dbic = _replay_joint_fallback(fp, rp, claims, joint_claims, train, held, floor, cfg, diag)
+    extra, extra_dbic = _replay_joint_fallback(fp, rp, var, claims, joint_claims, train, held, floor, cfg, diag)
     joint_claims, joint_dbic = joint_claims + extra, joint_dbic + extra_dbic
     from omnixtreme.mismatch.fit import build_effects
 

@@ -2,6 +2,7 @@
 between the legs that the one-tick torque map drowns in noise, but the 0.4-s window replay sees it; the fallback
 fits the flagged joint's library effects by replay and names a concealed knee kp_scale within 20 %."""
 
+import numpy as np
 import pytest
 
 from omnixtreme.mismatch.diagnose import diagnose
@@ -21,3 +22,63 @@ def test_floating_knee_kp_scale_named_by_replay_fallback():
     assert top["params"]["scale"][0] == pytest.approx(0.6, rel=0.2)
     lo, hi = top["ci"]["scale"][0]
     assert lo < top["params"]["scale"][0] < hi and not lo <= 1.0 <= hi
+
+
+def _fallback_inputs(plant, rec):
+    """What diagnose_floating hands the replay fallback, with no whole-body or torque-space claims."""
+    from omnixtreme.mismatch.diagnose import DiagnoseConfig, Diagnosis
+    from omnixtreme.mismatch.floating import FloatingReplayer, hf_noise
+    from omnixtreme.mismatch.floating_diagnose import _twin_floor
+    from omnixtreme.mismatch.replay import ReplayConfig
+
+    cfg = DiagnoseConfig()
+    fp = plant.floating_twin()
+    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s), estimate=True)
+    nwin = len(rp.starts)
+    held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
+    train = np.setdiff1d(np.arange(nwin), held)
+    var = {g: s ** 2 for g, s in hf_noise(rec).items()}
+    floor = _twin_floor(rp, var, [], rp.run())
+    return fp, rp, var, train, held, floor, cfg, Diagnosis(report={})
+
+
+def test_fallback_names_a_one_joint_delay_the_whole_robot_pool_dilutes():
+    """An arm joint's action delay that its own joint's replay shows plainly (training cost ~5 floor units, the
+    delay removes most of it) changes the whole robot's summed replay cost (35 DOFs) by only ~13 %: a BIC on the pooled
+    35-DOF cost (the earlier requirement) stayed above -10 and the delay went unnamed (seed-31 case 5). The
+    fallback ranks by the per-DOF replay BIC and names it."""
+    from omnixtreme.mismatch.fit import joint_costs, n_eff
+    from omnixtreme.mismatch.floating_diagnose import _replay_joint_fallback
+
+    plant = Plant()
+    joint = "left_shoulder_roll_joint"
+    effect = make_effect("action_delay", plant.robot, [joint], delay_s=0.008)
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=6.0), [effect], seed=6)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    j = rec.joint_names.index(joint)
+    base, true = joint_costs(rp.run([], train), floor), joint_costs(rp.run([effect], train), floor)
+    n = n_eff(len(train))
+    assert n * np.log(true.sum() / base.sum()) + np.log(n) > -cfg.delta_bic  # the pooled BIC misses it
+    assert base[6 + j] > 2.0 and true[6 + j] < 0.6 * base[6 + j]  # ... while its joint shows it plainly
+    claims, _ = _replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag)
+    assert [(c.effect, rec.joint_names[c.joint]) for c in claims] == [("action_delay", joint)]
+    assert claims[0].params["delay_s"] == pytest.approx(0.008, rel=0.3)
+    lo, hi = claims[0].ci["delay_s"]
+    assert lo > 0.0
+
+
+def test_damping_candidate_shrinks_its_own_floor():
+    """Why the fallback measures a candidate against its own twin floor: on a clean standing recording a heavy
+    damping gain on a stance ankle shrinks how that ankle's 0.4-s replay grows start-state noise (its floor), so
+    against the nominal floor it would look like residual removed; a delay leaves the floor as it is."""
+    from omnixtreme.mismatch.floating_diagnose import _twin_floor
+
+    plant = Plant()
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=6.0), [], seed=5)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    j = 6 + rec.joint_names.index("right_ankle_pitch_joint")
+    damped = [make_effect("kd_scale", plant.robot, ["right_ankle_pitch_joint"], scale=3.0)]
+    delayed = [make_effect("action_delay", plant.robot, ["left_shoulder_roll_joint"], delay_s=0.008)]
+    assert _twin_floor(rp, var, damped, rp.run(damped))[j] < 0.85 * floor[j]
+    k = 6 + rec.joint_names.index("left_shoulder_roll_joint")
+    assert _twin_floor(rp, var, delayed, rp.run(delayed))[k] == pytest.approx(floor[k], rel=0.05)
