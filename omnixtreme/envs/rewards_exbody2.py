@@ -165,8 +165,10 @@ def feet_stumble(s: EnvState, max_speed: float = 0.5) -> torch.Tensor:
 def waist_roll_pitch(s: EnvState, joint_ids: tuple[int, ...] = (13, 14)) -> torch.Tensor:
     """Sum of (q - q0)^2 over the waist roll / pitch joints (G1 indices 13, 14): keeps the torso upright
     on the waist instead of bending it to chase keypoints."""
-    ids = list(joint_ids)
-    return (s.joint_pos[:, ids] - s.default_joint_pos[ids]).square().sum(-1)
+    # select / narrow, not `x[:, list]`: indexing with a Python list builds the index on the host every step,
+    # a host-to-device copy that a CUDA-graph capture of the step refuses
+    err = torch.stack([s.joint_pos[:, i] - s.default_joint_pos[i] for i in joint_ids], -1)
+    return err.square().sum(-1)
 
 
 for _name, _fn in {
