@@ -21,22 +21,31 @@ KEYS = {"policy", "motion", "actuator", "physics_dt", "threads", "seed", "start_
 EVAL_KEYS = {"policy", "motion", "seeds", "actuator", "physics_dt", "threads", "compare", "out"}
 
 
-def main_eval(argv: list[str]) -> int:
+def parse(argv: list[str], keys: set[str], required: tuple[str, ...], paths: tuple[str, ...]) -> dict | None:
+    """key=value arguments -> dict; None (after one clear error on stderr) for an unknown key, a missing required
+    one or a path that does not exist."""
     kv = {}
     for a in argv:
         k, sep, v = a.partition("=")
-        if not sep or k not in EVAL_KEYS:
-            print(f"config error: unknown argument '{a}' (eval takes {sorted(EVAL_KEYS)})", file=sys.stderr)
-            return 2
+        if not sep or k not in keys:
+            print(f"config error: unknown argument '{a}' (takes {sorted(keys)})\n{__doc__}", file=sys.stderr)
+            return None
         kv[k] = v
-    for key in ("policy", "motion", "out"):
-        if key not in kv:
-            print(f"config error: eval needs {key}=", file=sys.stderr)
-            return 2
-    for key in ("policy", "motion", "compare"):
+    missing = [k for k in required if k not in kv]
+    if missing:
+        print(f"config error: {' and '.join(k + '=' for k in missing)} required\n{__doc__}", file=sys.stderr)
+        return None
+    for key in paths:
         if key in kv and not Path(kv[key]).exists():
             print(f"config error: {key}: '{kv[key]}' does not exist", file=sys.stderr)
-            return 2
+            return None
+    return kv
+
+
+def main_eval(argv: list[str]) -> int:
+    kv = parse(argv, EVAL_KEYS, ("policy", "motion", "out"), ("policy", "motion", "compare"))
+    if kv is None:
+        return 2
     from omnixtreme.deploy.evaluate import attach_training_sim, evaluate_sim2sim, write
 
     result = evaluate_sim2sim(kv["policy"], kv["motion"], seeds=int(kv.get("seeds", 3)),
@@ -55,20 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "eval":
         return main_eval(argv[1:])
-    kv = {}
-    for a in argv:
-        k, sep, v = a.partition("=")
-        if not sep or k not in KEYS:
-            print(f"config error: unknown argument '{a}'\n{__doc__}", file=sys.stderr)
-            return 2
-        kv[k] = v
-    if "policy" not in kv or "motion" not in kv:
-        print(f"config error: policy= and motion= are required\n{__doc__}", file=sys.stderr)
+    kv = parse(argv, KEYS, ("policy", "motion"), ("policy", "motion"))
+    if kv is None:
         return 2
-    for key in ("policy", "motion"):
-        if not Path(kv[key]).exists():
-            print(f"config error: {key}: '{kv[key]}' does not exist", file=sys.stderr)
-            return 2
     from omnixtreme.deploy.loop import DeployConfig, run_sim2sim
 
     cfg = DeployConfig(seed=int(kv.get("seed", 0)), start_frame=int(kv.get("start_frame", 0)),
