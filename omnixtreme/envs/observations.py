@@ -280,23 +280,31 @@ class ObservationManager:
         and the history are preallocated. Noise is drawn in the same order as always: policy, p, c."""
         f = self._features(s)
         out = {}
+        # index_select(1, cols): the same column gathers as f[:, cols], a cheaper kernel
         if "policy" in self.groups:
-            out["policy"] = self._noisy("policy", f[:, self._gather["policy"]])
+            out["policy"] = self._noisy("policy", f.index_select(1, self._gather["policy"]))
         if "critic" in self.groups:  # privileged: true joint angles, noise-free
-            out["critic"] = f[:, self._gather["critic"]]
+            out["critic"] = f.index_select(1, self._gather["critic"])
         if "teacher" in self.groups:  # noise-free, true joint angles, plus the physical parameters
-            out["teacher"] = f[:, self._gather["teacher"]]
+            out["teacher"] = f.index_select(1, self._gather["teacher"])
         if "student" in self.groups:
-            pc = f[:, self._gather["pc"]]  # fresh: the noise goes in in place
+            pc = f.index_select(1, self._gather["pc"])  # fresh: the noise goes in in place
             p_dim = self.p_dim
             if self.noise_scale != 0.0:
                 for key, sl in (("p", slice(0, p_dim)), ("c", slice(p_dim, None))):
                     r = self._rand[key]
                     r.uniform_(-1.0, 1.0, generator=self.generator)
                     pc[:, sl].addcmul_(r, self.noise[key])
-            out["student"] = torch.cat([pc, self.history.flatten(1)], dim=-1)
+            student = torch.cat([pc, self.history.flatten(1)], dim=-1)
+            out["student"] = student
             if update_history:
-                self.history.copy_(torch.cat([self.history[:, 1:], pc[:, :p_dim].unsqueeze(1)], dim=1))
+                # Shift by one frame, oldest first: frames 1.. of the old history are already in the student
+                # observation just written (copied from there, no temporary), the newest frame is this p.
+                k, c_dim = self.K, pc.shape[1]
+                if k > 1:
+                    self.history[:, :-1].copy_(student[:, c_dim + p_dim:].view(-1, k - 1, p_dim))
+                if k > 0:
+                    self.history[:, -1].copy_(pc[:, :p_dim])
         return out
 
     def reset(self, done: torch.Tensor) -> None:

@@ -22,8 +22,8 @@ def bad_anchor_ori(s: EnvState, threshold: float) -> torch.Tensor:
 
 def bad_ee_z(s: EnvState, threshold: float) -> torch.Tensor:
     """Any end effector's z differs from the (re-anchored) reference by more than the threshold [m]."""
-    ref_z = s.ref_body_pos_rel_w[:, s.ee_index, 2]
-    z = s.body_pos_w[:, s.ee_index, 2]
+    ref_z = s.ref_body_pos_rel_w[..., 2].index_select(1, s.ee_index)  # == [:, ee_index, 2]
+    z = s.body_pos_w[..., 2].index_select(1, s.ee_index)
     return ((ref_z - z).abs() > threshold).any(-1)
 
 

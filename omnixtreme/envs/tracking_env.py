@@ -293,12 +293,14 @@ class TrackingEnv(VecEnv):
 
     def _pick(self, x: torch.Tensor) -> torch.Tensor:
         bi = self._lib_body_index
-        return x if bi is None else x[:, bi]
+        return x if bi is None else x.index_select(1, bi)
 
     def _contacts(self) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(undesired geoms in contact (N,) float, feet in contact (N, F) bool or None), from one
         float (N, ngeom) x (ngeom, 1 + F) product (0/1 entries: exact in any float precision)."""
-        in_contact = self.sim.geom_in_contact()
+        sim = self.sim
+        in_contact = sim.geom_contact_indicator() if hasattr(sim, "geom_contact_indicator") else \
+            sim.geom_in_contact().to(torch.float32)
         m = self._contact_matrix
         if m is None:  # built once (eagerly, at construction: before any graph capture)
             cols = [self.undesired_geom_ids] + list(self._foot_geom_ids)
@@ -306,7 +308,7 @@ class TrackingEnv(VecEnv):
             for j, ids in enumerate(cols):
                 m[ids, j] = 1.0
             self._contact_matrix = m
-        counts = in_contact.to(torch.float32) @ m
+        counts = in_contact @ m
         feet = counts[:, 1:] > 0 if self._foot_geom_ids else None
         return counts[:, 0], feet
 
@@ -343,7 +345,7 @@ class TrackingEnv(VecEnv):
         return self._build_obs_state(
             joint_pos=sim.joint_pos, joint_vel=sim.joint_vel, root_quat_w=sim.root_quat,
             root_lin_vel_w=sim.root_lin_vel_w, root_ang_vel_b=sim.root_ang_vel_b,
-            body_pos_w=sim.body_pos_w[:, ids], body_quat_w=sim.body_quat_w[:, ids],
+            body_pos_w=sim.body_pos_w.index_select(1, ids), body_quat_w=sim.body_quat_w.index_select(1, ids),
             ref_joint_pos=ref.joint_pos, ref_joint_vel=ref.joint_vel,
             ref_body_pos_w=pick(ref.body_pos_w), ref_body_quat_w=pick(ref.body_quat_w),
             action=self.action, prev_action=self.prev_action, default_joint_pos=self.q0,

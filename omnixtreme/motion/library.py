@@ -143,6 +143,7 @@ class MotionLibrary:
         counts = [int(e["frames"].shape[0]) for e in entries]
         self.clip_num_frames = torch.tensor(counts, dtype=torch.long, device=device)
         self.clip_offsets = torch.cumsum(self.clip_num_frames, 0) - self.clip_num_frames
+        self._clip_last = self.clip_num_frames - 1  # get()'s clamp bound, built once (not per call)
         self.clip_fps_source = torch.tensor([e["fps_source"] for e in entries], dtype=torch.float32, device=device)
         self.frames = torch.cat([e["frames"] for e in entries]).to(device)
         """(total_frames, D) fp32 packed rows (layout in `self.layout`)."""
@@ -233,9 +234,9 @@ class MotionLibrary:
         """Reference frames for (clip, frame) pairs; frame ids are clamped into [0, clip length - 1]."""
         clip_ids = torch.as_tensor(clip_ids, dtype=torch.long, device=self.device)
         frame_ids = torch.as_tensor(frame_ids, dtype=torch.long, device=self.device)
-        last = self.clip_num_frames[clip_ids] - 1
+        last = self._clip_last[clip_ids]
         rows = self.clip_offsets[clip_ids] + torch.minimum(frame_ids.clamp(min=0), last)
-        return self._unpack(self.frames[rows])
+        return self._unpack(self.frames.index_select(0, rows))  # row gather: same values as frames[rows]
 
     def get_clip(self, clip_id: int) -> MotionFrame:
         """Every frame of one clip (views into the buffer, no copy)."""

@@ -133,10 +133,13 @@ class Simulator:
         self._reset_mask = torch.zeros(N, dtype=torch.bool, device=dev)
         self._reset_qpos = self.default_qpos.expand(N, -1).clone()
         self._reset_qvel = torch.zeros(N, self.nv, device=dev)
-        self._contact_out_size = N * self.ngeom + 1  # +1: dump slot for invalid contacts
         ncon = self._con_dist.shape[0]
-        self._con_index = torch.arange(ncon, device=dev)
-        self._con_ones = torch.ones(2 * ncon, dtype=torch.int32, device=dev)
+        self._con_index32 = torch.arange(ncon, device=dev, dtype=torch.int32)  # int32 like Warp's arrays: no casts
+        self._one_f32 = torch.ones((), device=dev)
+        # One dump slot per (contact slot, geom side) after the N * ngeom flags: the unused contact slots (most
+        # of the nconmax per world) write there without all hitting one address (atomics on a single address
+        # serialise on a GPU; here every write has its own address).
+        self._con_dump = (N * self.ngeom + torch.arange(2 * ncon, device=dev, dtype=torch.int32)).view(ncon, 2)
         self._bk_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (ids, root ids) of body_kinematics
 
         # ---- CUDA graphs ----
@@ -374,9 +377,7 @@ class Simulator:
         worlds (None: all), clear their ctrl/warm start/applied forces/actuator state, run kinematics.
         qpos None: default pose; qvel None: zeros."""
         N = self.num_worlds
-        if mask is None:
-            self._reset_mask.fill_(True)
-        else:
+        if mask is not None:
             mask = torch.as_tensor(mask, device=self.device)
             if mask.dtype != torch.bool:  # world indices
                 ids = mask.long()
@@ -384,26 +385,37 @@ class Simulator:
                 mask[ids] = True
             if mask.shape != (N,):
                 raise ValueError(f"reset mask must have shape ({N},), got {tuple(mask.shape)}")
+        if qpos is not None and qpos.shape != (N, self.nq):
+            raise ValueError(f"reset qpos must have shape ({N}, {self.nq}), got {tuple(qpos.shape)}")
+        if qvel is not None and qvel.shape != (N, self.nv):
+            raise ValueError(f"reset qvel must have shape ({N}, {self.nv}), got {tuple(qvel.shape)}")
+        if self._inline or self._reset_graph is None:
+            # Run the body on the given tensors: the staging buffers only exist for the reset graph, which
+            # reads them (inline, i.e. inside an outer capture such as the env step, or eager: 3 copies saved).
+            mask = self._reset_mask.fill_(True) if mask is None else mask
+            qpos = self.default_qpos.expand(N, -1) if qpos is None else qpos.to(self.device, self.qpos.dtype)
+            qvel = self.default_qvel.expand(N, -1) if qvel is None else qvel.to(self.device, self.qvel.dtype)
+            if self._inline:
+                self._write_state(mask, qpos, qvel)
+                self._kinematics()
+            else:
+                with self._wp_scope():
+                    self._write_state(mask, qpos, qvel)
+                    self._kinematics()
+            return
+        if mask is None:
+            self._reset_mask.fill_(True)
+        else:
             self._reset_mask.copy_(mask)
         if qpos is None:
             self._reset_qpos.copy_(self.default_qpos.expand(N, -1))
         else:
-            if qpos.shape != (N, self.nq):
-                raise ValueError(f"reset qpos must have shape ({N}, {self.nq}), got {tuple(qpos.shape)}")
             self._reset_qpos.copy_(qpos)
         if qvel is None:
             self._reset_qvel.zero_()
         else:
-            if qvel.shape != (N, self.nv):
-                raise ValueError(f"reset qvel must have shape ({N}, {self.nv}), got {tuple(qvel.shape)}")
             self._reset_qvel.copy_(qvel)
-        if self._inline:
-            self._reset_body()
-        elif self._reset_graph is not None:
-            self._reset_graph.replay()
-        else:
-            with self._wp_scope():
-                self._reset_body()
+        self._reset_graph.replay()
 
     def forward(self) -> None:
         """Full mujoco_warp forward (kinematics, contacts, constraint forces) for all worlds, no integration."""
@@ -442,8 +454,10 @@ class Simulator:
         cache = self._bk_cache
         if cache is None or cache[0] is not ids:
             cache = self._bk_cache = (ids, self._body_rootid[ids])
-        pos, quat, cvel = self.body_pos_w[:, ids], self.body_quat_w[:, ids], self.cvel[:, ids]
-        offset = pos - self.subtree_com[:, cache[1]]
+        # index_select: the same gathers as [:, ids] with a cheaper kernel (no advanced-indexing setup)
+        pos, quat = self.body_pos_w.index_select(1, ids), self.body_quat_w.index_select(1, ids)
+        cvel = self.cvel.index_select(1, ids)
+        offset = pos - self.subtree_com.index_select(1, cache[1])
         lin = cvel[..., 3:6] + torch.cross(cvel[..., 0:3], offset, dim=-1)
         return pos, quat, lin, cvel[..., 0:3]
 
@@ -453,14 +467,21 @@ class Simulator:
 
     def geom_in_contact(self) -> torch.Tensor:
         """(N, ngeom) bool: geom is part of an active contact (dist < 0) in its world. No host sync."""
-        valid = (self._con_index < self._nacon[0]) & (self._con_dist < 0)
-        world = self._con_world.long().clamp(0, self.num_worlds - 1) * self.ngeom
-        dump = self._contact_out_size - 1
-        out = torch.zeros(self._contact_out_size, dtype=torch.int32, device=self.device)
-        g = self._con_geom.long()  # (ncon, 2): both geoms of every contact at once
-        flat = torch.where(valid.unsqueeze(-1) & (g >= 0), world.unsqueeze(-1) + g.clamp(0, self.ngeom - 1), dump)
-        out.index_add_(0, flat.view(-1), self._con_ones)  # invalid slots all land in the dump
-        return out[:-1].view(self.num_worlds, self.ngeom) > 0
+        return self.geom_contact_indicator() > 0
+
+    def geom_contact_indicator(self) -> torch.Tensor:
+        """(N, ngeom) float32: 1 where a geom is part of an active contact (dist < 0) in its world, else 0 (a
+        fresh tensor; no host sync). Index math in int32 (Warp's dtype: no int64 casts); one index_put_ of ones:
+        a geom in several contacts is written 1 several times (order-independent), plain stores, no atomics,
+        and every unused contact slot (most of nconmax) writes to its own dump address, not all to one."""
+        ng, n = self.ngeom, self.num_worlds
+        valid = (self._con_index32 < self._nacon) & (self._con_dist < 0)
+        g = self._con_geom  # (ncon, 2) int32: both geoms of every contact at once
+        slot = ((self._con_world * ng).unsqueeze(-1) + g).clamp_(0, n * ng - 1)  # in range whatever the slot
+        flat = torch.where(valid.unsqueeze(-1) & (g >= 0), slot, self._con_dump)  # invalid: own dump slot
+        out = torch.zeros(n * ng + self._con_dump.numel(), device=self.device)
+        out.index_put_((flat.view(-1),), self._one_f32)
+        return out[:n * ng].view(n, ng)
 
     def contact_count(self) -> torch.Tensor:
         """Total number of contacts over all worlds (1,) int32 view; > nconmax*N means dropped contacts."""

@@ -42,3 +42,17 @@ def test_contact_flags_match_mujoco_and_are_per_world(make_sim, standing_target)
             if c.dist < 0:
                 expected[c.geom1] = expected[c.geom2] = True
         np.testing.assert_array_equal(contact[w].numpy(), expected)
+
+
+def test_contact_indicator_is_geom_in_contact_as_float(make_sim, standing_target):
+    sim = make_sim(num_worlds=3)
+    sim.q_target.copy_(standing_target().expand_as(sim.q_target))
+    qpos = sim.qpos.clone()
+    qpos[1, 2] += 0.5  # world 1 in the air: no contacts there
+    sim.reset(qpos=qpos)
+    for _ in range(2):
+        sim.step()
+        ind = sim.geom_contact_indicator()
+        assert ind.dtype == torch.float32 and ind.shape == (3, sim.ngeom)
+        assert torch.equal(ind, sim.geom_in_contact().to(torch.float32))
+        assert ind.sum() > 0
