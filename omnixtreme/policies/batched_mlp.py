@@ -42,12 +42,22 @@ class BatchedLinear(nn.Module):
         return packing.unpack(self(packing.pack(x)))
 
 
-class ExpertPacking:
-    """Where each of B samples goes in an (E, C, ·) block grouped by expert: expert ids[b], slot pos[b]."""
+NO_SYNC_BLOCK_BYTES = 256 * 2**20
+"""Without autograd, a packed block may hold every sample for every expert (capacity = B) up to this size: no
+host read of the largest group, so rollouts never stall the GPU; E times the compute of tiny MLPs is cheap."""
 
-    def __init__(self, ids: torch.Tensor, num_experts: int):
+
+class ExpertPacking:
+    """Where each of B samples goes in an (E, C, ·) block grouped by expert: expert ids[b], slot pos[b].
+
+    C is the largest group in the batch (one host read) when gradients are on; without them (rollouts) C = B
+    when the widest block fits NO_SYNC_BLOCK_BYTES (`max_width`: the widest layer), so no host read happens."""
+
+    def __init__(self, ids: torch.Tensor, num_experts: int, max_width: int | None = None):
         counts = torch.bincount(ids, minlength=num_experts)
-        self.capacity = max(int(counts.max()), 1)  # the one host sync of a forward pass
+        no_sync = (max_width is not None and not torch.is_grad_enabled()
+                   and num_experts * ids.numel() * max_width * 4 <= NO_SYNC_BLOCK_BYTES)
+        self.capacity = max(ids.numel(), 1) if no_sync else max(int(counts.max()), 1)
         order = torch.argsort(ids, stable=True)
         starts = torch.cumsum(counts, 0) - counts
         pos = torch.empty_like(ids)
@@ -74,7 +84,8 @@ class BatchedMLP(nn.Module):
 
     def forward(self, x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         # Padding rows of the packed block compute garbage that is never unpacked, so they get no gradient.
-        packing = ExpertPacking(ids, len(self.layers[0].weight))
+        width = max(max(layer.weight.shape[1:]) for layer in self.layers)
+        packing = ExpertPacking(ids, len(self.layers[0].weight), width)
         h = packing.pack(x)
         for i, layer in enumerate(self.layers):
             h = layer(h)

@@ -49,7 +49,10 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         "critic": mlp(stage.critic_hidden_dims, stochastic=False),
         "logger": "tensorboard",
         "multi_gpu": None,
-        "check_for_nan": True,
+        # rsl-rl's per-step NaN check reads every observation group back to the host each env step (a GPU stall
+        # per group); the env resets non-finite worlds itself and `guard_rollout` checks the whole rollout once
+        # per iteration, before the update.
+        "check_for_nan": False,
     }
 
 
@@ -146,6 +149,28 @@ def load_sampler_state(run_dir: Path, env) -> int | None:
     return int(state["iteration"])
 
 
+def rollout_is_finite(storage) -> bool:
+    """Whether the rollout's observations, actions and rewards are all finite (one host read for all)."""
+    parts = [storage.rewards.isfinite().all(), storage.actions.isfinite().all()]
+    parts += [v.isfinite().all() for v in storage.observations.values() if v.is_floating_point()]
+    return bool(torch.stack(parts).all())
+
+
+def guard_rollout(runner) -> None:
+    """Check the collected rollout for NaN/inf once per iteration, before returns and the update use it
+    (instead of rsl-rl's per-step check, which stalls the GPU every env step)."""
+    compute_returns = runner.alg.compute_returns
+
+    def checked(*args, **kwargs):
+        if not rollout_is_finite(runner.alg.storage):
+            raise FloatingPointError(f"iteration {runner.current_learning_iteration}: the rollout holds NaN/inf "
+                                     "(observations, actions or rewards); the env's own non-finite-world reset "
+                                     "did not catch it")
+        return compute_returns(*args, **kwargs)
+
+    runner.alg.compute_returns = checked
+
+
 def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str = "expert",
                          max_minutes: float | None = None, run_dir: Path | None = None) -> tqdm:
     """Replace rsl-rl's per-iteration console block with one tqdm line (tensorboard logging is unchanged)
@@ -154,12 +179,23 @@ def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str
     bar = tqdm(total=total, desc=desc, unit="it", dynamic_ncols=True, disable=not distributed.is_main())
     original_log = runner.logger.log
     original_step = runner.logger.process_env_step
+    pending: list[tuple] = []
+    guard_rollout(runner)
 
     def process_env_step(rewards, dones, extras, *args):
         history.record_step(runner.env.clip_ids, extras["body_pos_error"])
-        return original_step(rewards, dones, extras, *args)
+        # rsl-rl's logger reads finished episodes back to the host every step (nonzero, .cpu()): each read waits
+        # for the step's GPU work and leaves the GPU idle while Python prepares the next step. The same calls,
+        # in the same order on the same (cloned) tensors, run once per iteration instead, in `log`.
+        pending.append((rewards, dones, extras, *args))
+        if len(pending) == runner.cfg["num_steps_per_env"] and rewards.is_cuda:
+            torch.cuda.synchronize(rewards.device)  # rsl-rl's collect-time clock stops next: let it see the GPU work
 
     def log(**kwargs):
+        with torch.inference_mode():  # as rsl-rl's rollout, where these calls came from
+            for step in pending:
+                original_step(*step)
+        pending.clear()
         with contextlib.redirect_stdout(io.StringIO()):
             original_log(**kwargs)
         row = history.end_iteration(kwargs["it"], runner.logger, kwargs["collect_time"], kwargs["learn_time"],

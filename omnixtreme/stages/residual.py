@@ -84,7 +84,7 @@ def runner_config(st: DictConfig) -> dict:
                                        "std_type": "scalar"}},
         "critic": {"class_name": "MLPModel", "hidden_dims": list(st.critic_hidden_dims), "activation": st.activation,
                    "obs_normalization": True},
-        "logger": "tensorboard", "multi_gpu": None, "check_for_nan": True,
+        "logger": "tensorboard", "multi_gpu": None, "check_for_nan": False,  # see stages/expert.py: guard_rollout
     }
 
 

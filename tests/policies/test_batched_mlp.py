@@ -58,3 +58,30 @@ def test_shuffled_unequal_groups_match_the_plain_actors():
         torch.testing.assert_close(plain(obs[rows]), out[rows])
     out.sum().backward()
     assert model.mlp.layers[0].weight.grad[1].abs().sum() == 0  # the absent expert gets no gradient
+
+
+class HostReads(torch.utils._python_dispatch.TorchDispatchMode):
+    """Counts ops that read a tensor value back to the host (a GPU stall on CUDA)."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += func._schema.name in ("aten::_local_scalar_dense", "aten::item", "aten::is_nonzero")
+        return func(*args, **(kwargs or {}))
+
+
+def test_rollout_forward_reads_nothing_back_and_matches_the_update_forward():
+    g = torch.Generator().manual_seed(1)
+    ids = torch.tensor([1, 0, 1, 2, 2, 1, 0]).float().unsqueeze(-1)
+    obs = TensorDict({"policy": torch.randn(len(ids), 10, generator=g), "expert_id": ids}, batch_size=[len(ids)])
+    model = BatchedMLPModel(obs, {"actor": ["policy"]}, "actor", 5, num_experts=3, hidden_dims=[16, 8],
+                            distribution_cfg=GAUSSIAN)
+    with HostReads() as reads:
+        out_grad = model(obs)  # PPO's update: the block is as large as the largest group (one host read)
+    assert reads.count == 1
+    with torch.inference_mode(), HostReads() as reads:
+        out_rollout = model(obs)  # rsl-rl's rollout: no host read
+    assert reads.count == 0
+    torch.testing.assert_close(out_rollout, out_grad.detach())
