@@ -79,6 +79,9 @@ class TrackingEnv(VecEnv):
             sim = self._build_sim()
         self.sim = sim
         self.actuator = getattr(sim, "actuator", None)
+        # The per-step reset only needs the reset worlds' body frames (the observations); CoM / body
+        # velocities are completed eagerly where a full state is built after a reset (see `state`).
+        self._frames_only_reset = hasattr(sim, "com_kinematics")
 
         # --- indices ----------------------------------------------------------------------------------
         tracked = tuple(self.robot.tracked_bodies)
@@ -144,6 +147,7 @@ class TrackingEnv(VecEnv):
         self._extras_log: dict[str, torch.Tensor] = {}
         ref = self._reset_worlds(all_worlds)
         self._started = True
+        self._complete_reset_kinematics()
         self.state = self._compute_state(ref)
         self._obs = self.observations.compute(self.state)
         if cfg.compile:
@@ -281,12 +285,19 @@ class TrackingEnv(VecEnv):
         resets read only a partial state, so the full one is rebuilt here on the first read after a step."""
         if self._state_stale:
             self._state_stale = False
+            self._complete_reset_kinematics()
             self._state = self._compute_state()
         return self._state
 
     @state.setter
     def state(self, value: EnvState | None) -> None:
         self._state, self._state_stale = value, False
+
+    def _complete_reset_kinematics(self) -> None:
+        """Body velocities / CoM of the worlds reset with frames only (eager, outside any step graph; every
+        step and every reset() ends with such a reset, so this runs before each full state built after one)."""
+        if self._frames_only_reset:
+            self.sim.com_kinematics()
 
     def _invalidate_state(self) -> None:
         self._state, self._state_stale = None, True
@@ -386,7 +397,10 @@ class TrackingEnv(VecEnv):
         qpos[:, 7:].clamp_(min=self.joint_limits[:, 0], max=self.joint_limits[:, 1])
         if self.dr_cfg.resample_on_reset and self._started:
             self.dr.randomize(mask)
-        self.sim.reset(mask, qpos, qvel)
+        if self._frames_only_reset:
+            self.sim.reset(mask, qpos, qvel, com=False)  # the observations read only the body frames
+        else:
+            self.sim.reset(mask, qpos, qvel)
         self.episode_length_buf.masked_fill_(mask, 0)
         self.action.masked_fill_(mask.unsqueeze(-1), 0.0)
         self.prev_action.masked_fill_(mask.unsqueeze(-1), 0.0)

@@ -143,7 +143,7 @@ class Simulator:
         self._bk_cache: tuple[torch.Tensor, torch.Tensor] | None = None  # (ids, root ids) of body_kinematics
 
         # ---- CUDA graphs ----
-        self._step_graph = self._reset_graph = self._forward_graph = None
+        self._step_graph = self._reset_graph = self._reset_poses_graph = self._forward_graph = None
         self._inline = False
         self._eager_stream = None
         if self.device.type == "cuda":
@@ -319,9 +319,25 @@ class Simulator:
         if self.cfg.refresh_kinematics:
             self._kinematics()
 
+    def _poses(self) -> None:
+        """Body / geom / site frames (xpos, xquat, xmat, ...) from qpos only: no subtree CoM, cinert, cdof, cvel."""
+        mjw.kinematics(self.wp_model, self.wp_data)
+
+    def _com(self) -> None:
+        """What _kinematics adds to _poses: subtree CoM, cinert, cdof (and the rest of fwd_kinematics), cvel."""
+        mjw.com_pos(self.wp_model, self.wp_data)
+        mjw.camlight(self.wp_model, self.wp_data)
+        mjw.flex(self.wp_model, self.wp_data)
+        mjw.tendon(self.wp_model, self.wp_data)
+        mjw.com_vel(self.wp_model, self.wp_data)
+
     def _reset_body(self) -> None:
         self._write_state(self._reset_mask, self._reset_qpos, self._reset_qvel)
         self._kinematics()
+
+    def _reset_poses_body(self) -> None:
+        self._write_state(self._reset_mask, self._reset_qpos, self._reset_qvel)
+        self._poses()
 
     def _forward_body(self) -> None:
         mjw.forward(self.wp_model, self.wp_data)
@@ -331,6 +347,7 @@ class Simulator:
         self._reset_mask.fill_(True)
         self._step_graph = capture_or_none(self._step_body, self.device, "Simulator.step (decimation loop)")
         self._reset_graph = capture_or_none(self._reset_body, self.device, "Simulator.reset")
+        self._reset_poses_graph = capture_or_none(self._reset_poses_body, self.device, "Simulator.reset(com=False)")
         self._forward_graph = capture_or_none(self._forward_body, self.device, "Simulator.forward")
         self.nan_resets.zero_()
         self.bad_world_mask.zero_()
@@ -372,11 +389,17 @@ class Simulator:
         mask: torch.Tensor | None = None,
         qpos: torch.Tensor | None = None,
         qvel: torch.Tensor | None = None,
+        com: bool = True,
     ) -> None:
         """Write qpos/qvel (full (N, nq)/(N, nv) tensors; rows outside `mask` are ignored) into the masked
         worlds (None: all), clear their ctrl/warm start/applied forces/actuator state, run kinematics.
-        qpos None: default pose; qvel None: zeros."""
+        qpos None: default pose; qvel None: zeros.
+        com=False: only the frames (body_pos_w, body_quat_w, geom / site frames) are recomputed; subtree_com,
+        cvel (body velocities), cinert, cdof (and camera / light / tendon kinematics) keep their pre-reset
+        values until the next step or `com_kinematics()` (a step recomputes everything from qpos / qvel)."""
         N = self.num_worlds
+        graph = self._reset_graph if com else self._reset_poses_graph
+        kin = self._kinematics if com else self._poses
         if mask is not None:
             mask = torch.as_tensor(mask, device=self.device)
             if mask.dtype != torch.bool:  # world indices
@@ -389,7 +412,7 @@ class Simulator:
             raise ValueError(f"reset qpos must have shape ({N}, {self.nq}), got {tuple(qpos.shape)}")
         if qvel is not None and qvel.shape != (N, self.nv):
             raise ValueError(f"reset qvel must have shape ({N}, {self.nv}), got {tuple(qvel.shape)}")
-        if self._inline or self._reset_graph is None:
+        if self._inline or graph is None:
             # Run the body on the given tensors: the staging buffers only exist for the reset graph, which
             # reads them (inline, i.e. inside an outer capture such as the env step, or eager: 3 copies saved).
             mask = self._reset_mask.fill_(True) if mask is None else mask
@@ -397,11 +420,11 @@ class Simulator:
             qvel = self.default_qvel.expand(N, -1) if qvel is None else qvel.to(self.device, self.qvel.dtype)
             if self._inline:
                 self._write_state(mask, qpos, qvel)
-                self._kinematics()
+                kin()
             else:
                 with self._wp_scope():
                     self._write_state(mask, qpos, qvel)
-                    self._kinematics()
+                    kin()
             return
         if mask is None:
             self._reset_mask.fill_(True)
@@ -415,7 +438,7 @@ class Simulator:
             self._reset_qvel.zero_()
         else:
             self._reset_qvel.copy_(qvel)
-        self._reset_graph.replay()
+        graph.replay()
 
     def forward(self) -> None:
         """Full mujoco_warp forward (kinematics, contacts, constraint forces) for all worlds, no integration."""
@@ -426,6 +449,12 @@ class Simulator:
         else:
             with self._wp_scope():
                 self._forward_body()
+
+    def com_kinematics(self) -> None:
+        """Recompute subtree CoM, cinert, cdof and cvel from the current frames and qvel, all worlds (eager):
+        completes a `reset(com=False)` for readers of body velocities outside a step."""
+        with self._wp_scope():
+            self._com()
 
     def kinematics(self) -> None:
         """Recompute body poses and cvel from qpos/qvel for all worlds (eager; step/reset already do it)."""

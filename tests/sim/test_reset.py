@@ -89,3 +89,24 @@ def test_nan_world_is_reset_and_counted(make_sim, standing_target):
     assert not bool(sim.bad_world_mask.any())
     assert int(sim.nan_resets) == 2
     assert torch.isfinite(sim.qpos).all() and torch.isfinite(sim.qvel).all()
+
+
+def test_frames_only_reset_then_com_kinematics_equals_full_reset(make_sim, standing_target):
+    fields = ("body_pos_w", "body_quat_w", "cvel", "subtree_com")
+    out = []
+    for com in (True, False):
+        sim = make_sim(num_worlds=3)
+        sim.q_target.copy_(standing_target(wave=0.5).expand_as(sim.q_target))
+        for _ in range(2):
+            sim.step()
+        qpos, qvel = sim.qpos.clone(), torch.full((3, sim.nv), 0.3)
+        qpos[:, 0] += 0.4
+        mask = torch.tensor([True, False, True])
+        stale = sim.cvel.clone()
+        sim.reset(mask, qpos, qvel, com=com)
+        if not com:
+            assert torch.equal(sim.cvel, stale)  # velocities of the reset worlds not recomputed yet
+            sim.com_kinematics()
+        out.append({k: getattr(sim, k).clone() for k in fields})
+    for k in fields:
+        assert torch.equal(out[0][k], out[1][k]), k
