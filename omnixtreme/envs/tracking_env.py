@@ -389,9 +389,12 @@ class TrackingEnv(VecEnv):
         torch.where(mask, clips, self.clip_ids, out=self.clip_ids)
         torch.where(mask, frames, self.frame_ids, out=self.frame_ids)
         ref = self.motion.get(self.clip_ids, self.frame_ids)
-        qpos = torch.cat([ref.root_pos, ref.root_quat, ref.joint_pos], dim=-1)
-        qvel = torch.cat([ref.root_lin_vel_w, quat_apply_inverse(ref.root_quat, ref.root_ang_vel_w),
-                          ref.joint_vel], dim=-1)
+        if getattr(ref, "packed", None) is not None and hasattr(self.motion, "reset_state"):
+            qpos, qvel = self.motion.reset_state(ref)  # one column gather (root ang vel in the root frame stored)
+        else:
+            qpos = torch.cat([ref.root_pos, ref.root_quat, ref.joint_pos], dim=-1)
+            qvel = torch.cat([ref.root_lin_vel_w, quat_apply_inverse(ref.root_quat, ref.root_ang_vel_w),
+                              ref.joint_vel], dim=-1)
         self.dr.perturb_reset_state(qpos, qvel)
         # clamp(x, lo, hi) == max(min(x, hi), lo) for lo <= hi (NaN stays NaN in both)
         qpos[:, 7:].clamp_(min=self.joint_limits[:, 0], max=self.joint_limits[:, 1])

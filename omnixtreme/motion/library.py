@@ -1,7 +1,8 @@
 """MotionLibrary: many clips -> one concatenated (frames, features) fp32 buffer on the device.
 
 Every clip is resampled to the control rate, run through torch FK once, and packed as one row per frame:
-[joint_pos | joint_vel | body_pos_w | body_quat_w | body_lin_vel_w | body_ang_vel_w] for the tracked bodies.
+[joint_pos | joint_vel | body_pos_w | body_quat_w | body_lin_vel_w | body_ang_vel_w] for the tracked bodies,
+plus the root angular velocity in the root frame (3, derived at load: the reset state is one column gather).
 `get()` is then a single row gather (one kernel) plus free reshapes. Processed clips are cached on disk.
 """
 
@@ -18,6 +19,7 @@ import torch
 
 from omnixtreme import PROJECT_ROOT
 from omnixtreme.motion import cache
+from omnixtreme.utils.math import quat_apply_inverse
 from omnixtreme.motion.clip import MotionFormatError, RawClip
 from omnixtreme.motion.complexity import ComplexityConfig, ComplexityTable, clip_metrics
 from omnixtreme.motion.io import find_motion_files, fps_from_index, load_clip
@@ -52,6 +54,10 @@ class MotionFrame:
     """(N, 3) root linear velocity in the world."""
     root_ang_vel_w: torch.Tensor
     """(N, 3) root angular velocity in the world."""
+    root_ang_vel_b: torch.Tensor | None = None
+    """(N, 3) root angular velocity in the root frame (the free joint's qvel[3:6]); None if not stored."""
+    packed: torch.Tensor | None = None
+    """(N, D) the packed library rows all fields above are views of (MotionLibrary.get), or None."""
 
 
 @dataclass
@@ -145,8 +151,22 @@ class MotionLibrary:
         self.clip_offsets = torch.cumsum(self.clip_num_frames, 0) - self.clip_num_frames
         self._clip_last = self.clip_num_frames - 1  # get()'s clamp bound, built once (not per call)
         self.clip_fps_source = torch.tensor([e["fps_source"] for e in entries], dtype=torch.float32, device=device)
-        self.frames = torch.cat([e["frames"] for e in entries]).to(device)
+        frames = torch.cat([e["frames"] for e in entries]).to(device)
+        # Derived per-frame column, computed once here on the library's device (the same float32 ops as the
+        # env did on every reset): the root angular velocity in the root frame, so that a reset state
+        # (qpos, qvel) is one column gather of a frame row (reset_state).
+        root = self._unpack(frames)
+        width = frames.shape[1]
+        self.frames = torch.cat([frames, quat_apply_inverse(root.root_quat, root.root_ang_vel_w)], dim=1)
         """(total_frames, D) fp32 packed rows (layout in `self.layout`)."""
+        self.layout = {**self.layout, "root_ang_vel_b": (slice(width, width + 3), (3,))}
+        cols = lambda name, lo, hi: list(range(self.layout[name][0].start + lo, self.layout[name][0].start + hi))
+        r, nj = self.root_index, processor.robot.num_joints
+        qpos_cols = cols("body_pos_w", 3 * r, 3 * r + 3) + cols("body_quat_w", 4 * r, 4 * r + 4) + cols(
+            "joint_pos", 0, nj)
+        qvel_cols = cols("body_lin_vel_w", 3 * r, 3 * r + 3) + cols("root_ang_vel_b", 0, 3) + cols("joint_vel", 0, nj)
+        self._nq = len(qpos_cols)
+        self._reset_cols = torch.tensor(qpos_cols + qvel_cols, dtype=torch.long, device=device)
         self.complexity = ComplexityTable.from_metrics(self.clip_names, [e["metrics"] for e in entries],
                                                        complexity_normalization, device)
         self.load_stats = stats or LoadStats()
@@ -248,7 +268,15 @@ class MotionLibrary:
         f = {name: rows[:, sl].view(n, *shape) for name, (sl, shape) in self.layout.items()}
         r = self.root_index
         return MotionFrame(**f, root_pos=f["body_pos_w"][:, r], root_quat=f["body_quat_w"][:, r],
-                           root_lin_vel_w=f["body_lin_vel_w"][:, r], root_ang_vel_w=f["body_ang_vel_w"][:, r])
+                           root_lin_vel_w=f["body_lin_vel_w"][:, r], root_ang_vel_w=f["body_ang_vel_w"][:, r],
+                           packed=rows)
+
+    def reset_state(self, frame: MotionFrame) -> tuple[torch.Tensor, torch.Tensor]:
+        """(qpos (N, 7 + J), qvel (N, 6 + J)) of the free-floating robot at `frame` (from get): root position,
+        quaternion, joints | root linear velocity (world), root angular velocity (root frame), joint speeds.
+        One column gather of the packed rows; qpos / qvel are views of one fresh (N, 13 + 2 J) tensor."""
+        state = frame.packed.index_select(1, self._reset_cols)
+        return state[:, :self._nq], state[:, self._nq:]
 
     def memory_bytes(self) -> int:
         """Device bytes held by the frame buffer and the per-clip index tensors."""

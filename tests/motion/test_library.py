@@ -142,3 +142,16 @@ def test_npz_input_matches_csv(lib, synthetic_dir, tmp_path, model):
     start, count = int(lib.clip_offsets[1]), int(lib.clip_num_frames[1])
     # fp32 npz vs 6-decimal CSV: poses agree to ~1e-6, finite-difference velocities to ~1e-4.
     np.testing.assert_allclose(from_npz.frames.numpy(), lib.frames[start:start + count].numpy(), atol=2e-4)
+
+
+def test_reset_state_is_the_root_and_joint_state_of_the_frame(lib):
+    from omnixtreme.utils.math import quat_apply_inverse
+
+    clips = torch.arange(lib.num_clips).repeat(3)
+    frames = torch.arange(clips.numel()) * 7
+    ref = lib.get(clips, frames)
+    qpos, qvel = lib.reset_state(ref)
+    assert torch.equal(qpos, torch.cat([ref.root_pos, ref.root_quat, ref.joint_pos], dim=-1))
+    ang_b = quat_apply_inverse(ref.root_quat, ref.root_ang_vel_w)  # what the env computed on every reset
+    assert torch.equal(qvel, torch.cat([ref.root_lin_vel_w, ang_b, ref.joint_vel], dim=-1))
+    assert torch.equal(ref.root_ang_vel_b, ang_b)
