@@ -9,8 +9,10 @@
 from omnixtreme.mismatch.diagnose import DiagnoseConfig, diagnose
 from omnixtreme.mismatch.effects import LIBRARY, Effect, make_effect
 from omnixtreme.mismatch.plant import Plant, PlantConfig
+from omnixtreme.mismatch.policy_floating import PolicyExcitation, policy_recording
 from omnixtreme.mismatch.recording import Recording, load_recording, save_recording
 from omnixtreme.mismatch.simulate import Excitation, SensorNoise, simulate_recording
 
 __all__ = ["DiagnoseConfig", "diagnose", "LIBRARY", "Effect", "make_effect", "Plant", "PlantConfig", "Recording",
-           "load_recording", "save_recording", "Excitation", "SensorNoise", "simulate_recording"]
+           "load_recording", "save_recording", "Excitation", "SensorNoise", "simulate_recording",
+           "PolicyExcitation", "policy_recording"]

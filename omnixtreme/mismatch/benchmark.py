@@ -140,16 +140,21 @@ HIGH_AMPLITUDE = 0.7
 
 
 def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 60.0, controls: int = 6,
-                  write_docs: bool = True, floating: int = 0, out_of_library: bool = True) -> dict:
+                  write_docs: bool = True, floating: int = 0, out_of_library: bool = True,
+                  floating_policy: str | None = None, floating_motion: str | None = None,
+                  floating_clip: int = 0) -> dict:
     """`cases` concealed gantry cases, `controls` clean ones and (out_of_library) the two out-of-library
     effects; then, opt-in, `floating` floating-base cases (`run_floating`, their own random stream, so the
-    gantry cases of a seed do not change with it) written to docs/results/mismatch_floating.{json,md}."""
+    gantry cases of a seed do not change with it) written to docs/results/mismatch_floating.{json,md}; with
+    `floating_policy` (an exported expert) and `floating_motion` (its clip) the floating cases are the expert
+    tracking the clip (`policy_floating.PolicyExcitation`) -> docs/results/mismatch_policy.{json,md}."""
     out = Path(out)
     result = {}
     if cases or controls or out_of_library:
         result = _run_fixed(out, cases, seed, duration_s, controls, write_docs, out_of_library)
     if floating:
-        result["floating"] = run_floating(out, floating, seed, duration_s, write_docs)
+        result["floating"] = run_floating(out, floating, seed, duration_s, write_docs, floating_policy,
+                                          floating_motion, floating_clip)
     return result
 
 
@@ -358,22 +363,39 @@ def _floating_identifiable(plant, exc, effects, case_seed, noise, joints=()) -> 
     return trace >= MIN_TRACE, trace
 
 
-def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs: bool = True) -> dict:
-    """Floating-base cases (robot standing on the floor, `FloatingExcitation`): concealed mass_offset and
-    ground_friction and clean controls, diagnosed blind; scored like the gantry cases (joints right = no
-    joints claimed and, for mass_offset, the right body)."""
+def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs: bool = True,
+                 policy: str | None = None, motion: str | None = None, clip: int = 0) -> dict:
+    """Floating-base cases (robot standing on the floor, `FloatingExcitation`; or, with `policy` and `motion`,
+    the expert tracking the clip from a random start frame, `PolicyExcitation`): concealed whole-body and
+    per-joint effects and clean controls, diagnosed blind; scored like the gantry cases (joints right = no
+    joints claimed and, for mass_offset, the right body). A policy-driven case whose recorded run fell
+    (pelvis below MIN_PELVIS_HEIGHT) is reported (`policy_run`, summary `runs_fell`) and left out of the scores."""
     from omnixtreme.mismatch.floating import FloatingExcitation
 
     out = Path(out)
     plant = Plant()
     fp, robot = plant.floating_twin(), plant.robot
     rng = np.random.default_rng([seed, 1])  # its own stream: the gantry cases of this seed stay as they are
+    if (policy is None) != (motion is None):
+        raise ValueError("policy-driven floating cases need both floating_policy and floating_motion")
+    lib = None
+    if policy is not None:
+        from omnixtreme.motion import MotionLibrary
+
+        lib = MotionLibrary.load(motion, robot, "cpu", control_dt=plant.control_dt)
+        starts = np.random.default_rng([seed, 2])  # start frames: the effect draws stay those of the standing run
     rows, t_start = [], time.time()
     for i in range(cases):
         kind = FLOATING_KINDS[i % len(FLOATING_KINDS)]
         r = lambda: rng.uniform(0.5, 2.0)  # noqa: E731
         noise = SensorNoise(2e-4 * r(), 0.01 * r(), 2e-4 * r(), 1e-3 * r(), 0.01 * r(), 0.01 * r())
-        exc = FloatingExcitation(duration_s=duration_s)
+        if lib is None:
+            exc = FloatingExcitation(duration_s=duration_s)
+        else:
+            from omnixtreme.mismatch.policy_floating import PolicyExcitation
+
+            frame = int(starts.integers(0, int(lib.clip_num_frames[clip]) - 1))
+            exc = PolicyExcitation(policy, lib, clip=clip, duration_s=duration_s, start_frame=frame)
         case_seed = seed * 1000 + 500 + i
         params, effects, redraws, trace, joints = {}, [], 0, None, []
         if kind != "none":
@@ -389,8 +411,16 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                 if ok:
                     break
             params = {k: (float(np.asarray(v)[0]) if kind not in FLOATING_WHOLE_BODY else v) for k, v in params.items()}
-        path, diag, runtime = _diagnose_blind(plant, simulate_recording(plant, exc, effects, noise, seed=case_seed),
-                                              out, f"floating_{i:02d}")
+        run_info = None
+        if lib is None:
+            rec = simulate_recording(plant, exc, effects, noise, seed=case_seed)
+        else:
+            from omnixtreme.mismatch.policy_floating import policy_recording
+
+            rec, run_info = policy_recording(plant, exc, effects, noise, seed=case_seed)
+            run_info = {**run_info, "start_frame": exc.start_frame,
+                        "fell": bool(rec.get("base_pos")[:, 2].min() < MIN_PELVIS_HEIGHT)}
+        path, diag, runtime = _diagnose_blind(plant, rec, out, f"floating_{i:02d}")
         rep = diag.report
         top = rep["effects"][0] if rep["effects"] else None
         row = {"case": i, "concealed": kind, "joints": [robot.joint_names[j] for j in joints], "params": params,
@@ -403,6 +433,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                "improvement_above_floor": diag.scores.get("heldout_excess_gain", 0.0),
                "improvement_moved_dofs": diag.scores.get("heldout_gain_moved_dofs", 0.0),
                "moved_dofs": diag.scores.get("moved_dofs", [])}
+        if run_info is not None:
+            row["policy_run"] = run_info
         if kind in FLOATING_JOINT_EFFECTS:
             row["effect_ok"] = row["named"] == kind
             row["joints_ok"] = row["effect_ok"] and top["joints"] == row["joints"]
@@ -421,9 +453,13 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                 row["truth_in_ci"] = bool(top["ci"][key][0] <= params[key] <= top["ci"][key][1])
         rows.append(row)
         (out / "floating_cases.json").write_text(json.dumps(rows, indent=1))
+        run = (f" run: mpjpe {run_info['mpjpe_mm']:.0f} mm{' FELL' if run_info['fell'] else ''}"
+               if run_info else "")
         print(f"floating {i:02d} {kind:16s} {params} -> {row['named']} {row['found_params']} {row['verdict']} "
-              f"err={row.get('param_rel_error')} impr={row['improvement']:.2f} {runtime:.1f}s", flush=True)
-    eff = [r for r in rows if r["concealed"] in FLOATING_EFFECTS]
+              f"err={row.get('param_rel_error')} impr={row['improvement']:.2f} {runtime:.1f}s{run}", flush=True)
+    fallen = [r["case"] for r in rows if r.get("policy_run", {}).get("fell")]
+    scored = [r for r in rows if r["case"] not in fallen]  # a fallen run is reported, not scored
+    eff = [r for r in scored if r["concealed"] in FLOATING_EFFECTS]
     errs = [r["param_rel_error"] for r in eff if r.get("param_rel_error") is not None]
     mean = lambda xs: float(np.mean(xs)) if len(xs) else None  # noqa: E731
     summary = {
@@ -439,12 +475,19 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         "median_heldout_improvement_moved_dofs": (float(np.median([r["improvement_moved_dofs"] for r in eff]))
                                                   if eff else None),
         "cases_moved_dofs_improvement_ge_0.5": mean([r["improvement_moved_dofs"] >= 0.5 for r in eff]),
-        "false_alarms": mean([r["verdict"] != "none" for r in rows if r["concealed"] == "none"]),
+        "false_alarms": mean([r["verdict"] != "none" for r in scored if r["concealed"] == "none"]),
         "median_runtime_s": float(np.median([r["runtime_s"] for r in rows])),
         "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
     }
     command = (f"python -m omnixtreme.mismatch benchmark out={out} cases=0 controls=0 out_of_library=false "
                f"floating={cases} seed={seed} duration={duration_s:g}")
+    if lib is not None:
+        runs = [r["policy_run"] for r in rows]
+        summary.update({"runs_fell": len(fallen), "fallen_cases": fallen,
+                        "median_run_mpjpe_mm": float(np.median([x["mpjpe_mm"] for x in runs])),
+                        "max_run_mpjpe_mm": float(np.max([x["mpjpe_mm"] for x in runs])),
+                        "runs_env_terminated": sum(x["terminated_s"] is not None for x in runs)})
+        command += f" floating_policy={policy} floating_motion={motion}" + (f" floating_clip={clip}" if clip else "")
     per_effect = {k: {"cases": sum(r["concealed"] == k for r in eff),
                       "named": float(np.mean([r["effect_ok"] for r in eff if r["concealed"] == k])),
                       "joints": float(np.mean([r["joints_ok"] for r in eff if r["concealed"] == k])),
@@ -453,7 +496,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                   for k in FLOATING_EFFECTS if any(r["concealed"] == k for r in eff)}
     result = {"command": command, "device": "CPU, 2 cores (shared), classic MuJoCo, 1 thread",
               "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
-              "per_effect": per_effect, "cases": rows}
+              "per_effect": per_effect, "cases": rows,
+              "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
     print(json.dumps(summary, indent=2))
     if write_docs:
         write_floating_docs(result)
@@ -470,20 +514,28 @@ FLOATING_GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_pa
 
 
 def write_floating_docs(result: dict, docs: Path | None = None) -> None:
-    """docs/results/mismatch_floating.json + .md from one floating benchmark result (only what it measured)."""
+    """docs/results/mismatch_floating.json + .md from one floating benchmark result (only what it measured);
+    a policy-driven run goes to mismatch_policy.json + .md."""
     docs = docs or PROJECT_ROOT / "docs" / "results"
     docs.mkdir(parents=True, exist_ok=True)
-    (docs / "mismatch_floating.json").write_text(json.dumps(result, indent=2))
-    fmt = lambda x: "" if x is None else f"{x:.3g}"  # noqa: E731
-    lines = ["# Mismatch benchmark, floating base\n", f"Command: `{result['command']}`  ",
-             f"Device: {result['device']}; {result['recording_s']:g}-s recordings of the G1 standing on the floor "
-             f"(balance loop + multisine, `FloatingExcitation`); total wall {result['total_wall_s']:.0f} s.  ",
+    policy = isinstance(result.get("excitation"), dict)
+    name = "mismatch_policy" if policy else "mismatch_floating"
+    (docs / f"{name}.json").write_text(json.dumps(result, indent=2))
+    fmt = lambda x: "" if isinstance(x, list) else ("" if x is None else f"{x:.3g}")  # noqa: E731
+    what = (f"the G1 on the floor tracking `{Path(result['excitation']['motion']).stem}` under the expert "
+            f"`{Path(result['excitation']['policy']).name}` (`PolicyExcitation`: 50-Hz policy, clip looped, "
+            "random start frame per case)" if policy else
+            "the G1 standing on the floor (balance loop + multisine, `FloatingExcitation`)")
+    lines = [f"# Mismatch benchmark, floating base{', policy-driven' if policy else ''}\n",
+             f"Command: `{result['command']}`  ",
+             f"Device: {result['device']}; {result['recording_s']:g}-s recordings of {what}; "
+             f"total wall {result['total_wall_s']:.0f} s.  ",
              "Identifiability rule: a concealed draw must leave the robot standing (pelvis never below "
              f"{MIN_PELVIS_HEIGHT} m) and move some joint's noise-free 0.4-s window replay against the nominal plant "
              f"by at least {MIN_TRACE:g} encoder-noise stds; otherwise it is drawn again (`redraws`). Joints right = "
              "no joints claimed (whole-body effect) and, for mass_offset, the right body.\n",
              "| metric | value | goal |", "|---|---|---|"]
-    lines += [f"| {k} | {fmt(v)} | {FLOATING_GOALS.get(k, '')} |" for k, v in result["summary"].items()]
+    lines += [f"| {k} | {fmt(v) or v} | {FLOATING_GOALS.get(k, '')} |" for k, v in result["summary"].items()]
     if result.get("per_effect"):
         lines += ["", "| concealed effect | cases | named | joints / body right | median rel. error |", "|---|---|---|---|---|"]
         lines += [f"| {k} | {v['cases']} | {v['named']:.2f} | {v['joints']:.2f} | {fmt(v['median_param_rel_error'])} |"
@@ -499,6 +551,16 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
         lines.append(f"| {r['case']} | {r['concealed']} | {truth} | {r['named']} | {est} | {ci} | {r['verdict']} "
                      f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r.get('improvement_above_floor', 0):.2f} "
                      f"| {r.get('improvement_moved_dofs', 0):.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")
+    if policy:
+        lines += ["", "Policy runs (the recorded 12 s; MPJPE with torso alignment against the looped clip; "
+                  "env termination = the training env's BeyondMimic test):", "",
+                  "| case | start frame | MPJPE mm | max body error mm | min pelvis height m | env termination at s "
+                  "| fell | base travel m |", "|---|---|---|---|---|---|---|---|"]
+        for r in result["cases"]:
+            x = r["policy_run"]
+            lines.append(f"| {r['case']} | {x['start_frame']} | {x['mpjpe_mm']:.1f} | {x['max_body_error_mm']:.0f} "
+                         f"| {x['min_pelvis_height']:.3f} | {fmt(x['terminated_s'])} | {x['fell']} "
+                         f"| {x['base_travel_m']:.2f} |")
     if result.get("notes"):
         lines += ["", "## Notes (this run, from the case reports)", ""] + [f"- {n}" for n in result["notes"]]
-    (docs / "mismatch_floating.md").write_text("\n".join(lines) + "\n")
+    (docs / f"{name}.md").write_text("\n".join(lines) + "\n")

@@ -85,16 +85,20 @@ def simulate_recording(plant: Plant, excitation: Excitation | tuple, effects: li
                        kd: np.ndarray | None = None, tau_ff: np.ndarray | None = None,
                        q_start: np.ndarray | None = None) -> Recording:
     """Run the plant (with the concealed effects) under the excitation; return a v1 fixed-base recording
-    (a `floating.FloatingExcitation` gives a floating-base one: the robot standing on the floor).
+    (a `floating.FloatingExcitation` gives a floating-base one: the robot standing on the floor; a
+    `policy_floating.PolicyExcitation` one of a tracking expert following its clip on the floor).
 
     `excitation` is an `Excitation` (its gain schedule gives kp, kd) or an explicit (t, q_target) pair;
     `kp`, `kd` ((T, J), default: the excitation's or the robot's nominal gains), `tau_ff` and `q_start`
     (default: the first target, at rest) let a recording's own inputs be replayed (the diagnoser's twins).
     """
     from omnixtreme.mismatch.floating import FloatingExcitation, simulate_floating
+    from omnixtreme.mismatch.policy_floating import PolicyExcitation, simulate_policy_floating
 
     if isinstance(excitation, FloatingExcitation):  # the robot standing on the floor
         return simulate_floating(plant, excitation, effects, noise, seed)
+    if isinstance(excitation, PolicyExcitation):  # a tracking expert on the floor
+        return simulate_policy_floating(plant, excitation, effects, noise, seed)
     rng = np.random.default_rng(seed)
     noise = noise or SensorNoise()
     t, q_target = excitation.targets(plant, rng) if isinstance(excitation, Excitation) else excitation
