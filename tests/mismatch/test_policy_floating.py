@@ -100,3 +100,22 @@ def test_policy_recording_payload_named(plant, motion):
     top = rep["effects"][0]
     assert top["effect"] == "mass_offset" and top["params"]["body"] == "torso_link"
     assert abs(top["params"]["delta_kg"] - 6.0) < 0.6
+
+
+def test_noise_free_policy_recording_replays_exactly(plant, motion):
+    """The recording is the plant's own trajectory: a noise-free recording with a concealed delay and gain error,
+    replayed with the same effects from its true (raw) window starts, reproduces the run to round-off (the
+    first window is left out: its delayed targets reach back into the unrecorded settle phase)."""
+    from omnixtreme.mismatch.floating import FloatingReplayer
+    from omnixtreme.mismatch.replay import ReplayConfig
+    from omnixtreme.mismatch.simulate import SensorNoise
+
+    names = plant.robot.joint_names
+    effects = [make_effect("action_delay", plant.robot, [names.index("left_knee_joint")], delay_s=[0.013]),
+               make_effect("kp_scale", plant.robot, [names.index("right_elbow_joint")], scale=[0.7])]
+    exc = PolicyExcitation(WALTZ, motion, clip=1, duration_s=2.0)
+    rec, _ = policy_recording(plant, exc, effects, SensorNoise(0, 0, 0, 0, 0, 0), seed=0)
+    rp = FloatingReplayer(plant.floating_twin(), rec, ReplayConfig(0.4))
+    windows = np.arange(1, len(rp.starts))
+    assert np.abs(rp.run(effects, windows).res_q).max() < 1e-9
+    assert np.abs(rp.run([], windows).res_q).max() > 1e-3  # and the effects do leave a trace
