@@ -39,6 +39,12 @@ class ActuatorModel(nn.Module):
         """Joint torques (num_worlds, num_joints) for measured q, qd and commanded PD targets."""
         raise NotImplementedError
 
+    def torque_into(self, out: torch.Tensor, q: torch.Tensor, qd: torch.Tensor, q_target: torch.Tensor,
+                    tau_ff: torch.Tensor | None = None) -> None:
+        """Write torque(...) into `out` (the simulator's ctrl buffer); models may override it to compute the
+        last op straight into `out` (one copy less per substep)."""
+        out.copy_(self.torque(q, qd, q_target, tau_ff))
+
     def forward(self, q, qd, q_target, tau_ff=None):
         return self.torque(q, qd, q_target, tau_ff)
 

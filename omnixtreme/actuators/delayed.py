@@ -25,16 +25,24 @@ class DelayedActuator(ActuatorModel):
         self.register_buffer("history", torch.zeros(num_worlds, max_delay + 1, robot.num_joints, device=device))
         self.register_buffer("primed", torch.zeros(num_worlds, dtype=torch.bool, device=device))
 
-    def torque(self, q, qd, q_target, tau_ff=None):
+    def _delayed_target(self, q_target):
         # After a reset the history is filled with the first target, so a delayed world starts holding it.
         fresh = (~self.primed).view(-1, 1, 1)
-        self.history.copy_(torch.where(fresh, q_target.unsqueeze(1).expand_as(self.history), self.history))
+        # elementwise where with out aliasing an input exactly: safe, and no copy of a temporary
+        torch.where(fresh, q_target.unsqueeze(1).expand_as(self.history), self.history, out=self.history)
         self.primed.fill_(True)
         shifted = torch.cat([q_target.unsqueeze(1), self.history[:, :-1]], dim=1)
         self.history.copy_(shifted)
         index = self.delay.view(-1, 1, 1).expand(-1, 1, self.num_joints)
-        delayed_target = torch.gather(self.history, 1, index).squeeze(1)
-        return self.inner.torque(q, qd, delayed_target, tau_ff)
+        return torch.gather(self.history, 1, index).squeeze(1)
+
+    def torque(self, q, qd, q_target, tau_ff=None):
+        return self.inner.torque(q, qd, self._delayed_target(q_target), tau_ff)
+
+    def torque_into(self, out, q, qd, q_target, tau_ff=None):
+        if type(self).torque is not DelayedActuator.torque:  # a subclass with its own law: use it
+            return super().torque_into(out, q, qd, q_target, tau_ff)
+        self.inner.torque_into(out, q, qd, self._delayed_target(q_target), tau_ff)
 
     def set_delay(self, delay: torch.Tensor) -> None:
         self.delay.copy_(delay.clamp(0, self.max_delay).to(self.delay.dtype))

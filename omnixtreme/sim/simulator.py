@@ -281,9 +281,12 @@ class Simulator:
         return _WarpScope(self)
 
     def _substeps(self) -> None:
+        into = getattr(self.actuator, "torque_into", None)  # torque straight into ctrl (ActuatorModel)
         for _ in range(self.cfg.decimation):
-            tau = self.actuator.torque(self.joint_pos, self.joint_vel, self.q_target, self.tau_ff)
-            self.ctrl.copy_(tau)
+            if into is not None:
+                into(self.ctrl, self.joint_pos, self.joint_vel, self.q_target, self.tau_ff)
+            else:
+                self.ctrl.copy_(self.actuator.torque(self.joint_pos, self.joint_vel, self.q_target, self.tau_ff))
             mjw.step(self.wp_model, self.wp_data)
 
     def _write_state(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
