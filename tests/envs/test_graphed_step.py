@@ -67,3 +67,17 @@ def test_graph_keeps_env_state_live_and_follows_pinned_starts():
             eager.step(a)
             torch.testing.assert_close(graphed.state.body_pos_w, eager.state.body_pos_w, atol=2e-3, rtol=1e-3)
             assert torch.equal(graphed.frame_ids, eager.frame_ids)
+
+
+def test_pack_log_round_trip_and_fallbacks():
+    from omnixtreme.envs.graphed import pack_log
+
+    log = {"a": torch.tensor(1.5), "b": torch.tensor(-2.0), "c": torch.tensor(0.25)}
+    keys, flat = pack_log(log)
+    assert keys == ["a", "b", "c"] and flat.shape == (3,)
+    back = dict(zip(keys, flat.clone().unbind(0)))
+    assert all(torch.equal(back[k], log[k]) and back[k].dim() == 0 for k in log)
+    assert pack_log({"a": torch.tensor(1.0), "n": 3}) == (None, None)  # not all tensors
+    assert pack_log({"a": torch.tensor(1.0), "i": torch.tensor(2)}) == (None, None)  # mixed dtypes
+    assert pack_log({"v": torch.ones(2)}) == (None, None)  # not 0-d
+    assert pack_log({}) == (None, None)
