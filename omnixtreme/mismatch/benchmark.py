@@ -552,7 +552,7 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
                      f"| {fmt(r.get('param_rel_error'))} | {r['improvement']:.2f} | {r.get('improvement_above_floor', 0):.2f} "
                      f"| {r.get('improvement_moved_dofs', 0):.2f} | {r['runtime_s']:.0f} | {r['redraws']} |")
     if policy:
-        lines += ["", "Policy runs (the recorded 12 s; MPJPE with torso alignment against the looped clip; "
+        lines += ["", f"Policy runs (the recorded {result['recording_s']:g} s; MPJPE with torso alignment against the looped clip; "
                   "env termination = the training env's BeyondMimic test):", "",
                   "| case | start frame | MPJPE mm | max body error mm | min pelvis height m | env termination at s "
                   "| fell | base travel m |", "|---|---|---|---|---|---|---|---|"]
