@@ -171,7 +171,17 @@ def test_rsl_rl_on_policy_runner_iteration(env, tmp_path):
 
 
 def test_config_coercion_and_hydra_registration():
-    register_configs()
+    import copy
+
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    saved = copy.deepcopy(cs.repo)
+    try:
+        register_configs()
+        assert "g1_tracking.yaml" in cs.repo["env"] and "aggressive.yaml" in cs.repo["dr"]
+    finally:  # the structured DR presets would shadow configs/dr/*.yaml for every later compose in this process
+        cs.repo = saved
     cfg = coerce_config({"num_envs": 8, "device": "cpu", "dr": {"preset": "aggressive"}, "motion": "a.csv",
                          "actuator": {"name": "envelope", "params": {"friction": True}},
                          "sim": {"physics_dt": 0.005, "decimation": 4, "iterations": 10},
