@@ -388,6 +388,19 @@ def group_columns(group: str, J: int) -> tuple[str, np.ndarray]:
 STATE_WINDOW = 9
 """Savitzky-Golay window [ticks] of the foot-pose smoother (`foot_consistent_states`)."""
 STATE_ORDER = 2
+STANCE_HEIGHT = (2e-3, 5e-3)
+"""Stance hysteresis on a foot's sole clearance [m] (its lowest contact point above the floor): a foot enters
+stance below the first value and leaves it above the second (`foot_stance`)."""
+STANCE_SPEED = (0.15, 0.3)
+"""Stance hysteresis on the foot's speed [m/s] (measured twist smoothed over STANCE_SPEED_WINDOW ticks)."""
+STANCE_SPEED_WINDOW = 5
+FLOOR_QUANTILE = 0.25
+"""Floor height under each foot: this quantile over the recording of the foot's lowest sole point (a walking foot
+is in stance over half the time)."""
+PLANTED_S = 1.0
+"""A foot's twist is smoothed only over stance runs at least this long [s] (a planted foot, as when standing); the
+stance of a step is too short and its foot too lively (it rolls, slides, rings after touchdown) for a local
+quadratic, so there the measured twist is kept (`foot_consistent_states`)."""
 
 
 def _sg(x: np.ndarray, window: int, order: int, deriv: int = 0, dt: float = 1.0) -> np.ndarray:
@@ -397,34 +410,94 @@ def _sg(x: np.ndarray, window: int, order: int, deriv: int = 0, dt: float = 1.0)
     return savgol_filter(x, w, min(order, w - 1), deriv=deriv, delta=dt, axis=0, mode="interp")
 
 
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) of the True runs of a 1-D boolean array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def _sg_stance(x: np.ndarray, stance: np.ndarray, window: int, order: int, deriv: int = 0,
+               dt: float = 1.0) -> np.ndarray:
+    """Savitzky-Golay smoothing of per-foot signals x (T, F, ...) within each foot's stance runs only (a swing
+    sample never enters a stance estimate); swing samples are left as they are (they are not used)."""
+    out = x.copy() if deriv == 0 else np.zeros_like(x)
+    for f in range(x.shape[1]):
+        for a, b in _runs(stance[:, f]):
+            out[a:b, f] = _sg(x[a:b, f], window, order, deriv, dt)
+    return out
+
+
+def _hysteresis(x: np.ndarray, on: float, off: float) -> np.ndarray:
+    """Per column of x (T, F): True from where x < on until x > off (starting True where x[0] <= off)."""
+    state = x[0] <= off
+    out = np.empty(x.shape, bool)
+    for k in range(len(x)):
+        state = np.where(state, x[k] <= off, x[k] < on)
+        out[k] = state
+    return out
+
+
+def foot_stance(clearance: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """Which feet are on the floor per tick (T, F) from the recording itself: a foot is in stance while its sole
+    touches the floor (clearance, STANCE_HEIGHT) and it is slow (speed, STANCE_SPEED), each with hysteresis."""
+    low = _hysteresis(clearance, *STANCE_HEIGHT)
+    slow = _hysteresis(speed, *STANCE_SPEED)
+    return low & slow
+
+
 def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndarray, dt: float,
                            window: int = STATE_WINDOW, order: int = STATE_ORDER, velocity: str = "measured",
-                           vel_window: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Base pose and twist re-estimated from the feet (full states (T, nq), (T, nv) -> same, joints untouched).
+                           vel_window: int | None = None, contact: bool = True,
+                           info: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Base pose and twist re-estimated from the stance feet (full states (T, nq), (T, nv) -> same, joints
+    untouched).
 
-    A standing robot's feet move slowly and smoothly, so their world poses (measured base pose composed with
-    the leg kinematics of the measured joints) are smoothed over time (scipy Savitzky-Golay, derivative for the
-    foot twist); the base pose is then the one that puts each foot at its smoothed pose given the measured
-    joints (the two feet's estimates averaged) and the base twist the least-squares solution of the feet's
-    smoothed twists given the measured joint velocities. A reset to the raw motion-capture pose puts the feet
-    0.1-0.3 mm into or above the floor (base orientation noise times the foot's length), which the stiff
-    contact answers with forces larger than any payload's; this estimate keeps the feet where they are."""
+    A foot on the floor moves slowly and smoothly, so its world pose (measured base pose composed with the leg
+    kinematics of the measured joints) is smoothed over time within its stance phase (scipy Savitzky-Golay,
+    derivative for the foot twist); the base pose is then the one that puts each stance foot at its smoothed pose
+    given the measured joints (the stance feet's estimates averaged) and the base twist the least-squares solution
+    of the stance feet's smoothed twists given the measured joint velocities. A reset to the raw motion-capture pose
+    puts the feet 0.1-0.3 mm into or above the floor (base orientation noise times the foot's length), which the
+    stiff contact answers with forces larger than any payload's; this estimate keeps the feet where they are.
+
+    Stance (`foot_stance`) is read from the recording: the foot's sole clearance above the floor (per foot,
+    FLOOR_QUANTILE of its lowest sole point over the recording) and its speed, both from the kinematics of the
+    measured state. A swinging foot contributes nothing (it is neither smoothed across its lift-off and touchdown nor
+    averaged in); on a tick with no foot in stance the measured (motion-capture) base pose and twist are kept.
+    The twists are smoothed only over stance runs of at least PLANTED_S (a standing robot's feet); within a step's
+    stance the measured twist is kept (smoothing it over STATE_WINDOW moved a walking G1's base velocity by
+    ~0.08 m/s, which dominated the replay error from estimated starts). `contact=False`: both feet count as in stance
+    throughout (the standing-robot estimate). `info`, if given, receives the stance mask ('stance')."""
     m = plant.model
     data = mujoco.MjData(m)
     feet = [m.body(n).id for n in plant.robot.foot_bodies]
+    soles = [np.array([g for g in range(m.ngeom) if m.geom_bodyid[g] == body
+                       and (m.geom_contype[g] or m.geom_conaffinity[g])], int) for body in feet]
     T, F = len(qpos), len(feet)
     b, bd = plant.base_qpos, plant.base_dof
     fpos, fquat, ftwist = np.empty((T, F, 3)), np.empty((T, F, 4)), np.empty((T, F, 6))
+    low = np.zeros((T, F))  # lowest sole point [m]
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     for k in range(T):
         data.qpos[:] = qpos[k]
         mujoco.mj_kinematics(m, data)
         fpos[k], fquat[k] = data.xpos[feet], data.xquat[feet]
-        if velocity == "measured":
+        for f, g in enumerate(soles):
+            if len(g):
+                low[k, f] = _geom_bottom(m, data, g).min()
+        if velocity == "measured" or contact:
             mujoco.mj_comPos(m, data)
             for f, body in enumerate(feet):
                 mujoco.mj_jacBody(m, data, jacp, jacr, body)
                 ftwist[k, f] = np.concatenate([jacp @ qvel[k], jacr @ qvel[k]])
+    if contact and all(len(g) for g in soles):
+        floor = np.quantile(low, FLOOR_QUANTILE, axis=0)  # per foot: an encoder offset tilts one foot's kinematics
+        speed = np.linalg.norm(_sg(ftwist[..., :3], STANCE_SPEED_WINDOW, 1), axis=-1)
+        stance = foot_stance(low - floor, speed)
+    else:
+        stance = np.ones((T, F), bool)
+    if info is not None:
+        info["stance"] = stance
     bq = qpos[:, b + 3:b + 7] / np.linalg.norm(qpos[:, b + 3:b + 7], axis=1, keepdims=True)
     rel_q = quat_mul(quat_conj(bq)[:, None], fquat)  # foot in the base frame (joints only)
     rel_p = _rotate(quat_conj(bq)[:, None], fpos - qpos[:, None, b:b + 3])
@@ -432,37 +505,63 @@ def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndar
     sign = np.sign(np.sum(fquat[1:] * fquat[:-1], -1))
     sign = np.concatenate([np.ones((1, F)), np.cumprod(np.where(sign == 0, 1, sign), 0)])
     fq = fquat * sign[..., None]
-    p_s, v_s = _sg(fpos, window, order), _sg(fpos, window, order, 1, dt)
-    q_s, qdot = _sg(fq, window, order), _sg(fq, window, order, 1, dt)
+    p_s, v_s = _sg_stance(fpos, stance, window, order), _sg_stance(fpos, stance, window, order, 1, dt)
+    q_s, qdot = _sg_stance(fq, stance, window, order), _sg_stance(fq, stance, window, order, 1, dt)
     q_s /= np.linalg.norm(q_s, axis=-1, keepdims=True)
     w_s = 2 * quat_mul(qdot, quat_conj(q_s))[..., 1:]  # world-frame angular velocity of each foot
     if velocity == "measured":
-        tw = _sg(ftwist, vel_window or window, order)
+        # the twist is smoothed only over long (planted) stance runs, PLANTED_S; a step's measured twist is kept
+        planted = stance.copy()
+        if contact:
+            for f in range(F):
+                for a, c in _runs(stance[:, f]):
+                    if (c - a) * dt < PLANTED_S:
+                        planted[a:c, f] = False
+        tw = _sg_stance(ftwist, planted, vel_window or window, order)
         v_s, w_s = tw[..., :3], tw[..., 3:]
-    # base pose from each foot, averaged
-    base_q = quat_mul(q_s, quat_conj(rel_q))
-    base_q *= np.sign(np.sum(base_q * base_q[:, :1], -1, keepdims=True) + 1e-300)
-    base_q = base_q.mean(1)
+    # base pose from each stance foot, averaged; the measured one where no foot is in stance
+    wgt = stance.astype(float)
+    any_stance = stance.any(1)
+    base_qf = quat_mul(q_s, quat_conj(rel_q))
+    base_qf *= np.sign(np.sum(base_qf * bq[:, None], -1, keepdims=True) + 1e-300)
+    base_q = np.einsum("tf,tfi->ti", wgt, base_qf)
+    base_q[~any_stance] = bq[~any_stance]
     base_q /= np.linalg.norm(base_q, axis=-1, keepdims=True)
-    base_p = (p_s - _rotate(quat_mul(q_s, quat_conj(rel_q)), rel_p)).mean(1)
+    base_pf = p_s - _rotate(base_qf, rel_p)
+    base_p = np.einsum("tf,tfi->ti", wgt, base_pf) / np.maximum(wgt.sum(1), 1)[:, None]
+    base_p[~any_stance] = qpos[~any_stance, b:b + 3]
     out_p, out_v = qpos.copy(), qvel.copy()
     out_p[:, b:b + 3], out_p[:, b + 3:b + 7] = base_p, base_q
     if velocity == "raw":
         return out_p, out_v
     base_cols = bd + np.arange(6)
     joint_cols = np.setdiff1d(np.arange(m.nv), base_cols)
-    for k in range(T):
+    for k in np.flatnonzero(any_stance):
         data.qpos[:] = out_p[k]
         mujoco.mj_kinematics(m, data)
         mujoco.mj_comPos(m, data)
         A, y = [], []
         for f, body in enumerate(feet):
+            if not stance[k, f]:
+                continue
             mujoco.mj_jacBody(m, data, jacp, jacr, body)
             jac = np.vstack([jacp, jacr])
             A.append(jac[:, base_cols])
             y.append(np.concatenate([v_s[k, f], w_s[k, f]]) - jac[:, joint_cols] @ qvel[k, joint_cols])
         out_v[k, base_cols] = np.linalg.lstsq(np.vstack(A), np.concatenate(y), rcond=None)[0]
     return out_p, out_v
+
+
+def _geom_bottom(m: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
+    """World height of the lowest point of each geom (capsules and spheres exactly; other shapes by their
+    bounding sphere)."""
+    z = data.geom_xpos[geoms, 2]
+    size = m.geom_size[geoms]
+    axis_z = data.geom_xmat[geoms].reshape(-1, 3, 3)[:, 2, 2]
+    caps = m.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
+    sph = m.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_SPHERE
+    return np.where(caps, z - size[:, 0] - np.abs(size[:, 1] * axis_z),
+                    np.where(sph, z - size[:, 0], z - m.geom_rbound[geoms]))
 
 
 def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:

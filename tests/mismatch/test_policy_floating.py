@@ -119,3 +119,36 @@ def test_noise_free_policy_recording_replays_exactly(plant, motion):
     windows = np.arange(1, len(rp.starts))
     assert np.abs(rp.run(effects, windows).res_q).max() < 1e-9
     assert np.abs(rp.run([], windows).res_q).max() > 1e-3  # and the effects do leave a trace
+
+
+def test_contact_aware_start_states_follow_a_stepping_robot(plant, motion):
+    """The foot-consistent start states use the stance feet only (`floating.foot_stance`, read from the
+    recording): on a noise-free recording of the waltz expert stepping, the replay from the estimated window
+    starts stays within 5 mrad RMSE of the measured joints (the contact-blind estimate, which smooths and averages
+    a swinging foot too, misses by 57 mrad); the swing phases are found; a standing run keeps both feet in stance
+    throughout and its estimate is the contact-blind one."""
+    from omnixtreme.mismatch.floating import FloatingReplayer, foot_consistent_states, joints_only
+    from omnixtreme.mismatch.replay import ReplayConfig
+    from omnixtreme.mismatch.simulate import SensorNoise
+
+    fp, clean = plant.floating_twin(), SensorNoise(0, 0, 0, 0, 0, 0)
+
+    def estimated_replay_rmse(exc):
+        rec, _ = policy_recording(plant, exc, [], clean, seed=1)
+        rp = FloatingReplayer(fp, rec, ReplayConfig(0.4))
+        out = {}
+        for contact in (False, True):
+            info = {}
+            p, v = foot_consistent_states(fp, rp.raw_qpos, rp.raw_qvel, rec.control_dt, contact=contact, info=info)
+            k0 = rp.starts
+            res = joints_only(rp.run([], None, (p[k0], v[k0]))).res_q
+            out[contact] = (float(np.sqrt(np.mean(res ** 2))), info["stance"], p, v)
+        return out
+
+    step = estimated_replay_rmse(PolicyExcitation(WALTZ, motion, clip=1, duration_s=3.0, start_frame=20))
+    assert step[True][0] < 5e-3 < step[False][0]
+    assert 0.4 < step[True][1].mean() < 0.9  # both feet swing at times
+    stand = estimated_replay_rmse(PolicyExcitation(WALK, motion, clip=0, duration_s=3.0))
+    assert stand[True][1].all()
+    np.testing.assert_allclose(stand[True][2], stand[False][2], atol=1e-12)
+    np.testing.assert_allclose(stand[True][3], stand[False][3], atol=1e-9)
