@@ -186,6 +186,26 @@ def _delayed(plant: Plant, t, q_target, k: int, delay: np.ndarray) -> np.ndarray
     return plant.substep_targets(t[lo:k + 1], q_target[lo:k + 1], delay)[-d:]
 
 
+def measured_signals(fp: FloatingPlant, qpos: np.ndarray, qvel: np.ndarray, joint_bias, noise,
+                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(q, qd, motion-capture base signals) as the sensors report the true (T, nq) / (T, nv) trajectory:
+    encoder bias + noise on the joints, noisy mocap pose and twist (draws in a fixed order: rotation, position,
+    linear and angular velocity, q, qd, so every generator with one seed sees the same noise)."""
+    T = qpos.shape[0]
+    b, qi, di = fp.base_qpos, fp.qpos_ids, fp.dof_ids
+    quat_meas = quat_mul(qpos[:, b + 3:b + 7], quat_exp(rng.normal(0, noise.base_rot_std, (T, 3))))
+    quat_meas /= np.linalg.norm(quat_meas, axis=1, keepdims=True)
+    optional = {
+        "base_pos": qpos[:, b:b + 3] + rng.normal(0, noise.base_pos_std, (T, 3)),
+        "base_quat": quat_meas,
+        "base_linvel": qvel[:, fp.base_dof:fp.base_dof + 3] + rng.normal(0, noise.base_linvel_std, (T, 3)),
+        "base_angvel": qvel[:, fp.base_dof + 3:fp.base_dof + 6] + rng.normal(0, noise.base_angvel_std, (T, 3)),
+    }
+    q_meas = qpos[:, qi] + joint_bias + rng.normal(0, noise.q_std, (T, len(qi)))
+    qd_meas = qvel[:, di] + rng.normal(0, noise.qd_std, (T, len(di)))
+    return q_meas, qd_meas, optional
+
+
 def simulate_floating(plant: Plant, exc: FloatingExcitation, effects: list[Effect] = (), noise=None,
                       seed: int = 0) -> Recording:
     """The robot standing on the floor under the excitation (with the concealed effects): a v1 floating-base
@@ -234,19 +254,7 @@ def simulate_floating(plant: Plant, exc: FloatingExcitation, effects: list[Effec
         q_target[k] = np.clip(robot.q0 + wave[k] + balance.offsets(data), lo, hi)
         tick(_delayed(fp, t, q_target, k, delay) if np.any(delay) else np.repeat(q_target[k][None], d, 0))
     fp.apply_model_edits([])
-    b, qi, di = fp.base_qpos, fp.qpos_ids, fp.dof_ids
-    quat = qpos[:, b + 3:b + 7]
-    rot_noise = quat_exp(rng.normal(0, noise.base_rot_std, (T, 3)))
-    quat_meas = quat_mul(quat, rot_noise)
-    quat_meas /= np.linalg.norm(quat_meas, axis=1, keepdims=True)
-    optional = {
-        "base_pos": qpos[:, b:b + 3] + rng.normal(0, noise.base_pos_std, (T, 3)),
-        "base_quat": quat_meas,
-        "base_linvel": qvel[:, fp.base_dof:fp.base_dof + 3] + rng.normal(0, noise.base_linvel_std, (T, 3)),
-        "base_angvel": qvel[:, fp.base_dof + 3:fp.base_dof + 6] + rng.normal(0, noise.base_angvel_std, (T, 3)),
-    }
-    q_meas = qpos[:, qi] + sensor_offset(effects, J) + rng.normal(0, noise.q_std, (T, J))
-    qd_meas = qvel[:, di] + rng.normal(0, noise.qd_std, (T, J))
+    q_meas, qd_meas, optional = measured_signals(fp, qpos, qvel, sensor_offset(effects, J), noise, rng)
     return Recording(t=t, joint_names=robot.joint_names, q=q_meas, qd=qd_meas, q_target=q_target, kp=kp, kd=kd,
                      fixed_base=False, optional=optional, source="<simulated>")
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from omnixtreme.mismatch.effects import Effect
-from omnixtreme.mismatch.floating import _delayed, quat_exp, quat_mul
+from omnixtreme.mismatch.floating import _delayed, measured_signals
 from omnixtreme.mismatch.plant import Plant
 from omnixtreme.mismatch.recording import Recording
 from omnixtreme.mismatch.replay import effect_delay, sensor_offset
@@ -283,20 +283,9 @@ def policy_recording(plant: Plant, exc: PolicyExcitation, effects: list[Effect] 
     fp.apply_model_edits([])
     qpos, qvel, q_target = qpos[settle:], qvel[settle:], targets[settle:]
     t = np.arange(T) * fp.control_dt
-    b, qi, di = fp.base_qpos, fp.qpos_ids, fp.dof_ids
+    b = fp.base_qpos
     height = qpos[:, b + 2]
-    # sensor noise: the model of simulate_floating (same groups, same order of draws)
-    quat = qpos[:, b + 3:b + 7]
-    quat_meas = quat_mul(quat, quat_exp(rng.normal(0, noise.base_rot_std, (T, 3))))
-    quat_meas /= np.linalg.norm(quat_meas, axis=1, keepdims=True)
-    optional = {
-        "base_pos": qpos[:, b:b + 3] + rng.normal(0, noise.base_pos_std, (T, 3)),
-        "base_quat": quat_meas,
-        "base_linvel": qvel[:, fp.base_dof:fp.base_dof + 3] + rng.normal(0, noise.base_linvel_std, (T, 3)),
-        "base_angvel": qvel[:, fp.base_dof + 3:fp.base_dof + 6] + rng.normal(0, noise.base_angvel_std, (T, 3)),
-    }
-    q_meas = qpos[:, qi] + bias + rng.normal(0, noise.q_std, (T, J))
-    qd_meas = qvel[:, di] + rng.normal(0, noise.qd_std, (T, J))
+    q_meas, qd_meas, optional = measured_signals(fp, qpos, qvel, bias, noise, rng)  # simulate_floating's sensors
     kp = np.broadcast_to(robot.kp, (T, J)).astype(np.float64)
     kd = np.broadcast_to(robot.kd, (T, J)).astype(np.float64)
     rec = Recording(t=t, joint_names=robot.joint_names, q=q_meas, qd=qd_meas, q_target=q_target, kp=kp, kd=kd,
