@@ -48,8 +48,17 @@ def main(argv: list[str] | None = None) -> int:
         kv = _parse(argv[1:], {"checkpoint", "policy", "motion", "steps", "out"})
         if "checkpoint" not in kv or "policy" not in kv:
             raise SystemExit(f"config error: parity needs checkpoint=<...> and policy=<its .onnx>\n{__doc__}")
-        motion = resolve_motion_path(kv.get("motion", "data/motions/synthetic/squat.csv"))
-        result = check_parity(kv["checkpoint"], kv["policy"], motion, max_steps=int(kv.get("steps", 200)))
+        from omnixtreme.policies.base import PolicyLoadError
+
+        if not Path(kv["policy"]).is_file():
+            print(f"config error: policy: '{kv['policy']}' does not exist", file=sys.stderr)
+            return 2
+        try:
+            motion = resolve_motion_path(kv.get("motion", "data/motions/synthetic/squat.csv"))
+            result = check_parity(kv["checkpoint"], kv["policy"], motion, max_steps=int(kv.get("steps", 200)))
+        except (PolicyLoadError, FileNotFoundError, ValueError) as exc:
+            print(f"config error: {exc}", file=sys.stderr)
+            return 2
         text = json.dumps(result, indent=2)
         if "out" in kv:
             Path(kv["out"]).parent.mkdir(parents=True, exist_ok=True)

@@ -52,3 +52,5 @@ def test_parity_of_an_export_against_its_checkpoint(tmp_path, squat):
     assert export_main(["parity", f"checkpoint={ckpt}", f"policy={wrong}", f"motion={SQUAT}", "steps=4"]) == 1
     with pytest.raises(SystemExit):
         export_main(["parity", f"checkpoint={ckpt}"])
+    assert export_main(["parity", f"checkpoint={tmp_path / 'none'}", f"policy={wrong}", f"motion={SQUAT}"]) == 2
+    assert export_main(["parity", f"checkpoint={ckpt}", f"policy={tmp_path / 'none.onnx'}", f"motion={SQUAT}"]) == 2
