@@ -310,8 +310,7 @@ class TrackingEnv(VecEnv):
         """(undesired geoms in contact (N,) float, feet in contact (N, F) bool or None), from one
         float (N, ngeom) x (ngeom, 1 + F) product (0/1 entries: exact in any float precision)."""
         sim = self.sim
-        in_contact = sim.geom_contact_indicator() if hasattr(sim, "geom_contact_indicator") else \
-            sim.geom_in_contact().to(torch.float32)
+        in_contact = sim.geom_contact_indicator()
         m = self._contact_matrix
         if m is None:  # built once (eagerly, at construction: before any graph capture)
             cols = [self.undesired_geom_ids] + list(self._foot_geom_ids)
