@@ -47,10 +47,21 @@ case "$PHASE" in
 experts)
   [ "$DEVICE" = cpu ] || nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/gpu.txt"
   clip_folder
+  # RESUME on a fresh machine: carry .gpuE/ holding the expert_resume.tgz.part-* an earlier experts call returned
+  # (or $RESUME_DIR: a folder an earlier call copied them to, when .gpuE cannot travel beside .gpuB)
+  parts=${RESUME_DIR:-.gpuE}/expert_resume.tgz.part-
+  if [ -n "${RESUME:-}" ] && [ ! -d outputs/expert_gpu ] && ls "$parts"* > /dev/null 2>&1; then
+    cat "$parts"* | tar xzf -
+  fi
   train stage=expert stage.batched=true motion=gpu_clips num_envs=${WORLDS:-8192} stage.max_iterations=100000 \
     stage.max_minutes=$MIN stage.save_interval=100 run_name=expert_gpu ${RESUME:+resume=true} $EXPERT_EXTRA 2>&1 | log 12 \
     | tee "$OUT/expert_train.txt"
   tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra}
+  # what a later machine needs to go on (RESUME=1 with .gpuE/): the last full checkpoint + sampler state, in parts
+  tar czf /tmp/expert_resume.tgz outputs/expert_gpu/{history.json,sampler_state.pt,.hydra} \
+    "$(ls outputs/expert_gpu/model_*.pt | sort -V | tail -1)"
+  split -b 15M /tmp/expert_resume.tgz "$OUT/expert_resume.tgz.part-"
+  rm -f "$OUT/install.txt"   # at most 8 files come back; the install went fine if training ran
   ;;
 distill)
   EXPERTS=${EXPERTS:-outputs/expert_gpu/experts}   # e.g. EXPERTS=data/experts/h100_8clips (the committed ones)
