@@ -154,7 +154,8 @@ def run(cfg: DictConfig) -> dict:
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "machine": device_description(str(cfg.device)),
         "config": {"actuator": cfg.actuator.name, "dr": cfg.dr.preset, "physics_dt": cfg.sim.physics_dt,
-                   "decimation": cfg.sim.decimation, "steps": cfg.steps, "compile": bool(cfg.compile), "motion": str(cfg.motion)},
+                   "decimation": cfg.sim.decimation, "steps": cfg.steps, "compile": bool(cfg.compile),
+                   "motion": str(cfg.motion), "sim": OmegaConf.to_container(cfg.sim, resolve=True)},
         "runs": [],
     }
     sizes = [(int(n), bool(g)) for n in cfg.num_worlds for g in cfg.env_graph_modes]

@@ -7,7 +7,8 @@
 #             multi-motion PPO side by side ($MIN each), evals
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
-#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on, then
+#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and with
+#             sim.sensors=true / sim.jacobian=dense), then
 #             tools/env_profile.py (GPU time of one env step by phase and kernel)
 #   teacher   ExBody2 teacher (privileged PPO, reward=exbody2, motor-strength DR) on $CLIPS for $MIN minutes, and
 #             beside it the CVAE motion synthesis on all of shared_motions
@@ -165,6 +166,11 @@ bench)
   for c in false true; do
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
       compile=$c motion=shared_motions out="$OUT/bench_compile_$c.json" 2>&1 | log 4
+  done
+  # the physics switches beside the defaults (sensors off, auto = sparse Jacobian), in the same call
+  for v in sim.sensors=true sim.jacobian=dense; do
+    python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
+      compile=false motion=shared_motions $v out="$OUT/bench_${v#sim.}.json" 2>&1 | log 4
   done
   # where the step's GPU time goes (eager step, phases and kernels): what to cut next
   python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \

@@ -3,3 +3,5 @@ physics_dt: 0.005
 decimation: 4
 iterations: 10
 ls_iterations: 20
+sensors: false      # MJCF sensors off in MuJoCo-Warp (the env reads none; see SimConfig.sensors)
+jacobian: auto      # auto | dense | sparse (SimConfig.jacobian)

@@ -61,6 +61,13 @@ class SimConfig:
     """Root height of the default pose; None: the lowest geom of the q0 pose just touches z = 0."""
     refresh_kinematics: bool = True
     """Rerun kinematics + com_vel after the loop so xpos/xquat/cvel match the final qpos/qvel (not stale)."""
+    sensors: bool = False
+    """Evaluate the MJCF's sensors (pelvis IMU, subtree angular momentum) every substep. Nothing in the env
+    reads sensordata and the accelerometer forces the post-constraint RNE pass, so they are off
+    (mjDSBL_SENSOR; the dynamics are unchanged); the CPU deploy plant compiles its own model with them."""
+    jacobian: str = "auto"
+    """Constraint Jacobian layout: "auto" (mujoco_warp: sparse when nv > 32, i.e. sparse for the G1's 35
+    dofs), "dense" or "sparse". Same physics, different kernels; which is faster is a GPU benchmark question."""
     warn_solver_iterations: bool = False
     """Print mujoco_warp's 'solver / linesearch iterations limit reached' warnings (frequent with a fixed
     10 / 20 iteration budget when robots fall; the budget is a deliberate speed setting)."""
@@ -74,6 +81,8 @@ class SimConfig:
             raise ValueError(f"SimConfig.decimation must be >= 1, got {self.decimation}")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ValueError("SimConfig.iterations and ls_iterations must be >= 1")
+        if self.jacobian not in ("auto", "dense", "sparse"):
+            raise ValueError(f"SimConfig.jacobian must be 'auto', 'dense' or 'sparse', got {self.jacobian!r}")
         self.randomized_fields = tuple(self.randomized_fields)
 
     @property

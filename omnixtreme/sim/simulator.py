@@ -92,6 +92,10 @@ class Simulator:
         mjm.opt.timestep = cfg.physics_dt
         mjm.opt.iterations = cfg.iterations
         mjm.opt.ls_iterations = cfg.ls_iterations
+        if not cfg.sensors:
+            mjm.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_SENSOR
+        mjm.opt.jacobian = {"auto": mujoco.mjtJacobian.mjJAC_AUTO, "dense": mujoco.mjtJacobian.mjJAC_DENSE,
+                            "sparse": mujoco.mjtJacobian.mjJAC_SPARSE}[cfg.jacobian]
         self.mj_model = mjm
         self._check_layout(mjm)
         self.nq, self.nv, self.nu, self.nbody, self.ngeom = mjm.nq, mjm.nv, mjm.nu, mjm.nbody, mjm.ngeom
