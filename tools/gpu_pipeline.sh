@@ -163,14 +163,11 @@ expert_ab)
 bench)
   PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
     tests/envs/test_graphed_step.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
-  for c in false true; do
+  # compile off / on, and the physics switches beside the defaults (sensors off, auto = sparse Jacobian) in the
+  # same call; most wanted first (a call cut by its time limit still returns what is in $OUT)
+  for v in compile=false sim.sensors=true compile=true sim.jacobian=dense; do
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
-      compile=$c motion=shared_motions out="$OUT/bench_compile_$c.json" 2>&1 | log 4
-  done
-  # the physics switches beside the defaults (sensors off, auto = sparse Jacobian), in the same call
-  for v in sim.sensors=true sim.jacobian=dense; do
-    python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
-      compile=false motion=shared_motions $v out="$OUT/bench_${v#sim.}.json" 2>&1 | log 4
+      motion=shared_motions $v out="$OUT/bench_$(echo "${v#sim.}" | tr = _).json" 2>&1 | log 4
   done
   # where the step's GPU time goes (eager step, phases and kernels): what to cut next
   python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \
