@@ -74,24 +74,37 @@ class ExpertPacking:
 
 
 class BatchedMLP(nn.Module):
-    """E MLPs of identical shape."""
+    """E MLPs of identical shape.
+
+    `expert_major = True` promises that every batch is already grouped by expert in E equal, consecutive
+    blocks (row b belongs to expert b // (B / E)): the env's world groups in a rollout, and the expert-
+    stratified PPO mini-batches of `expert_major_mini_batches`. The (E, B / E, in) block is then a view of
+    the input: no sort, scatter, gather or host read, and no E-fold compute in rollouts."""
 
     def __init__(self, num_experts: int, in_dim: int, out_dim: int, hidden_dims, activation: str):
         super().__init__()
         dims = [in_dim, *hidden_dims, out_dim]
         self.layers = nn.ModuleList(BatchedLinear(num_experts, a, b) for a, b in zip(dims[:-1], dims[1:]))
         self.activation = resolve_nn_activation(activation)
+        self.expert_major = False
 
-    def forward(self, x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
-        # Padding rows of the packed block compute garbage that is never unpacked, so they get no gradient.
-        width = max(max(layer.weight.shape[1:]) for layer in self.layers)
-        packing = ExpertPacking(ids, len(self.layers[0].weight), width)
-        h = packing.pack(x)
+    def _layers(self, h: torch.Tensor) -> torch.Tensor:
         for i, layer in enumerate(self.layers):
             h = layer(h)
             if i < len(self.layers) - 1:
                 h = self.activation(h)
-        return packing.unpack(h)
+        return h
+
+    def forward(self, x: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
+        num_experts = len(self.layers[0].weight)
+        if self.expert_major:
+            if x.shape[0] % num_experts:
+                raise ValueError(f"expert-major batch of {x.shape[0]} rows is not {num_experts} equal groups")
+            return self._layers(x.reshape(num_experts, x.shape[0] // num_experts, -1)).reshape(x.shape[0], -1)
+        # Padding rows of the packed block compute garbage that is never unpacked, so they get no gradient.
+        width = max(max(layer.weight.shape[1:]) for layer in self.layers)
+        packing = ExpertPacking(ids, num_experts, width)
+        return packing.unpack(self._layers(packing.pack(x)))
 
     def expert_state_dict(self, expert: int) -> dict[str, torch.Tensor]:
         """Expert `expert` in rsl-rl `MLP` (nn.Sequential) layout: `<2i>.weight` (out, in), `<2i>.bias`."""
@@ -143,3 +156,53 @@ class BatchedMLPModel(MLPModel):
             if not key.startswith("mlp."):
                 state[key] = value.clone()
         return state
+
+
+def expert_major_mini_batches(storage, num_experts: int):
+    """A `mini_batch_generator` for rsl-rl's RolloutStorage whose mini-batches are expert-stratified and
+    expert-major: each holds the same number of samples of every expert, grouped by expert in expert order
+    (what `BatchedMLP.expert_major` needs). Worlds must be E equal consecutive groups (clip_assignment
+    "groups" with num_envs % E == 0). As rsl-rl's generator: one shuffle per update, reused by every epoch;
+    the shuffle is within each expert's samples (so every mini-batch has B / E of each, not ~B / E)."""
+    from rsl_rl.storage import RolloutStorage
+
+    num_steps, num_envs = storage.num_transitions_per_env, storage.num_envs
+    if num_envs % num_experts:
+        raise ValueError(f"expert-major mini-batches need num_envs ({num_envs}) divisible by {num_experts}")
+    per_expert = num_steps * (num_envs // num_experts)
+
+    def generator(num_mini_batches: int, num_epochs: int = 8):
+        chunk = per_expert // num_mini_batches
+        device = storage.device
+        # flat index t * N + n of sample j of expert e: world n = e * G + j % G, step t = j // G
+        group = num_envs // num_experts
+        j = torch.stack([torch.randperm(per_expert, device=device) for _ in range(num_experts)])
+        j = j[:, :chunk * num_mini_batches]
+        experts = torch.arange(num_experts, device=device).unsqueeze(1)
+        flat = (j // group) * num_envs + experts * group + j % group            # (E, M * chunk)
+        observations = storage.observations.flatten(0, 1)
+        actions, values = storage.actions.flatten(0, 1), storage.values.flatten(0, 1)
+        returns, advantages = storage.returns.flatten(0, 1), storage.advantages.flatten(0, 1)
+        old_log_prob = storage.actions_log_prob.flatten(0, 1)
+        old_params = tuple(p.flatten(0, 1) for p in storage.distribution_params)
+        for _ in range(num_epochs):
+            for i in range(num_mini_batches):
+                idx = flat[:, i * chunk:(i + 1) * chunk].reshape(-1)
+                yield RolloutStorage.Batch(
+                    observations=observations[idx], actions=actions[idx], values=values[idx],
+                    advantages=advantages[idx], returns=returns[idx], old_actions_log_prob=old_log_prob[idx],
+                    old_distribution_params=tuple(p[idx] for p in old_params))
+
+    return generator
+
+
+def use_expert_major_layout(runner, num_experts: int) -> bool:
+    """Switch a batched-expert rsl-rl runner to the expert-major layout when its worlds allow it (E equal
+    consecutive groups); returns whether it did."""
+    storage = runner.alg.storage
+    if storage.num_envs % num_experts:
+        return False
+    for model in (runner.alg.actor, runner.alg.critic):
+        model.mlp.expert_major = True
+    storage.mini_batch_generator = expert_major_mini_batches(storage, num_experts)
+    return True

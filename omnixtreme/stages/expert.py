@@ -236,6 +236,10 @@ def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, exp
     train_cfg = runner_config(cfg.stage, num_experts=env.motion.num_clips)
     run_dir.mkdir(parents=True, exist_ok=True)
     runner = distributed.DataParallelRunner(env, train_cfg, log_dir=str(run_dir), device=str(env.device))
+    if batched:  # E equal consecutive world groups: no per-forward sort / scatter / host read of group sizes
+        from omnixtreme.policies.batched_mlp import use_expert_major_layout
+
+        use_expert_major_layout(runner, env.motion.num_clips)
     if cfg.resume:
         checkpoint = latest_checkpoint(run_dir)
         if checkpoint is not None:

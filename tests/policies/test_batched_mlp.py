@@ -85,3 +85,55 @@ def test_rollout_forward_reads_nothing_back_and_matches_the_update_forward():
         out_rollout = model(obs)  # rsl-rl's rollout: no host read
     assert reads.count == 0
     torch.testing.assert_close(out_rollout, out_grad.detach())
+
+
+def test_expert_major_view_equals_the_packed_pass():
+    obs = batch(n_per_expert=5, experts=4)
+    model = BatchedMLPModel(obs, {"actor": ["policy"]}, "actor", 5, num_experts=4, hidden_dims=[16, 8])
+    packed = model(obs)
+    model.mlp.expert_major = True
+    torch.testing.assert_close(model(obs), packed, rtol=0, atol=1e-6)
+    import pytest
+
+    with pytest.raises(ValueError, match="equal groups"):
+        model(obs[:-1])
+
+
+def _storage(num_envs=8, steps=6, experts=4):
+    from rsl_rl.storage import RolloutStorage
+
+    ids = (torch.arange(num_envs) * experts // num_envs).float().unsqueeze(-1)
+    obs = TensorDict({"policy": torch.zeros(num_envs, 3), "expert_id": ids}, batch_size=[num_envs])
+    storage = RolloutStorage("rl", num_envs, steps, obs, [2], "cpu")
+    for t in range(steps):
+        tr = RolloutStorage.Transition()
+        tr.observations = obs.clone()
+        tr.observations["policy"][:, 0] = t  # (t, world) recoverable from each sample
+        tr.observations["policy"][:, 1] = torch.arange(num_envs).float()
+        tr.actions, tr.rewards = torch.zeros(num_envs, 2), torch.zeros(num_envs)
+        tr.dones, tr.values = torch.zeros(num_envs), torch.zeros(num_envs, 1)
+        tr.actions_log_prob = torch.zeros(num_envs, 1)
+        tr.distribution_params = (torch.zeros(num_envs, 2), torch.ones(num_envs, 2))
+        storage.add_transition(tr)
+    storage.returns = torch.zeros(steps, num_envs, 1)
+    storage.advantages = torch.arange(steps * num_envs).float().reshape(steps, num_envs, 1)
+    return storage
+
+
+def test_expert_major_mini_batches_are_stratified_and_cover_every_sample_once():
+    from omnixtreme.policies.batched_mlp import expert_major_mini_batches
+
+    storage = _storage()
+    batches = list(expert_major_mini_batches(storage, 4)(num_mini_batches=3, num_epochs=2))
+    assert len(batches) == 6
+    seen = []
+    for b in batches[:3]:  # one epoch
+        ids = b.observations["expert_id"].squeeze(-1)
+        assert ids.tolist() == [e for e in range(4) for _ in range(4)]  # 12 samples per expert / 3 = 4 each
+        t, world = b.observations["policy"][:, 0], b.observations["policy"][:, 1]
+        # every field of a row comes from the same sample (flat index t * N + n)
+        torch.testing.assert_close(b.advantages.squeeze(-1), t * 8 + world)
+        seen += (t * 8 + world).long().tolist()
+    assert sorted(seen) == list(range(48))
+    # the second epoch reuses the shuffle (as rsl-rl's generator), so PPO sees the same mini-batches again
+    torch.testing.assert_close(batches[3].advantages, batches[0].advantages)
