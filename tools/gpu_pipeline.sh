@@ -161,16 +161,17 @@ expert_ab)
   tar czf "$OUT/expert_ab.tgz" outputs/expert_ab_*/{history.json,summary.json}
   ;;
 bench)
-  PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
+  # BENCH_VARIANTS / TESTS=0 / PROFILE=0: a shorter call when device time is short
+  [ "${TESTS:-1}" = 0 ] || PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
     tests/envs/test_graphed_step.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
   # compile off / on, and the physics switches beside the defaults (sensors off, auto = sparse Jacobian) in the
   # same call; most wanted first (a call cut by its time limit still returns what is in $OUT)
-  for v in compile=false sim.sensors=true compile=true sim.jacobian=dense; do
+  for v in ${BENCH_VARIANTS:-compile=false sim.sensors=true compile=true sim.jacobian=dense}; do
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
       motion=shared_motions $v out="$OUT/bench_$(echo "${v#sim.}" | tr = _).json" 2>&1 | log 4
   done
   # where the step's GPU time goes (eager step, phases and kernels): what to cut next
-  python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \
+  [ "${PROFILE:-1}" = 0 ] || python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \
     --out "$OUT/env_profile.json" 2>&1 | log 30
   ;;
 *) echo "unknown phase $PHASE" >&2; exit 2 ;;
