@@ -59,9 +59,11 @@ experts)
     | tee "$OUT/expert_train.txt"
   tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra}
   # what a later machine needs to go on (RESUME=1 with .gpuE/): the last full checkpoint + sampler state, in parts
-  tar czf /tmp/expert_resume.tgz outputs/expert_gpu/{history.json,sampler_state.pt,.hydra} \
-    "$(ls outputs/expert_gpu/model_*.pt | sort -V | tail -1)"
-  split -b 15M /tmp/expert_resume.tgz "$OUT/expert_resume.tgz.part-"
+  if [ "${RESUME_PARTS:-1}" != 0 ]; then   # RESUME_PARTS=0: a short run that nobody will resume
+    tar czf /tmp/expert_resume.tgz outputs/expert_gpu/{history.json,sampler_state.pt,.hydra} \
+      "$(ls outputs/expert_gpu/model_*.pt | sort -V | tail -1)"
+    split -b 15M /tmp/expert_resume.tgz "$OUT/expert_resume.tgz.part-"
+  fi
   rm -f "$OUT/install.txt"   # at most 8 files come back; the install went fine if training ran
   ;;
 distill)
