@@ -115,6 +115,12 @@ class ObservationConfig:
     """Noise half-widths for the policy and student groups (critic is noise-free)."""
     noise_enabled: bool = True
     """Master switch for observation noise (also scaled by the DR preset's obs_noise_scale)."""
+    reference_lookahead: int = 0
+    """Reference frame the observations show, relative to the robot's current frame (clamped to the clip's
+    last frame). 0: the current frame; the reward after the next action is measured against frame + 1, which the
+    policy never sees. 1: BeyondMimic / mjlab (their command advances before the observation, so the policy sees
+    the very frame the next reward and termination compare with). The deploy loop and the mismatch tool feed the
+    current frame: keep 0 for policies they run until they honour this field."""
 
 
 # ---------------------------------------------------------------------------------------------- sampling
@@ -130,6 +136,11 @@ class SamplerConfig:
     """Uniform mass added per clip: w_b = fail_ema_b + uniform_ratio / bins_in_clip."""
     alpha: float = 0.001
     """EMA rate of the per-bin failure counts (per env step)."""
+    kernel_size: int = 3
+    """BeyondMimic's non-causal smoothing of the bin weights: bin b gets sum_i lambda^i w_{b+i} (normalised),
+    i < kernel_size, so a failure also raises the bins just *before* it (the lead-in); 1 = no smoothing."""
+    kernel_lambda: float = 0.8
+    """Decay of the smoothing kernel (BeyondMimic: 0.8). It stays inside each clip (its last bin repeats)."""
 
 
 # ------------------------------------------------------------------------------------------------ the env

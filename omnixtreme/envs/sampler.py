@@ -2,8 +2,10 @@
 
 Every clip is cut into time bins of `bin_duration_s`; the bins of all clips form one global array.
 Terminations (not time-outs) add 1 to the bin the failing world was in; once per env step the counts are
-folded into an EMA (rate alpha). A bin's weight is fail_ema_b + uniform_ratio / bins_in_clip(b), so a
-single clip behaves exactly like BeyondMimic, and with no failures every clip gets equal mass.
+folded into an EMA (rate alpha). A bin's raw weight is fail_ema_b + uniform_ratio / bins_in_clip(b); as in
+BeyondMimic it is then smoothed by a non-causal kernel (bin b gets sum_i lambda^i w_{b+i} / sum_i lambda^i,
+i < kernel_size, the clip's last bin repeated past its end), so a failure also raises the bins leading up to it.
+A single clip behaves like BeyondMimic, and with no failures every clip gets equal mass.
 A world draws a bin by inverse-CDF on the cumulative weights, restricted to its clip's bins when the world
 has a fixed clip, or over all bins otherwise; the frame is uniform inside the bin. Everything is static-shape
 tensor code (no host syncs, no boolean indexing).
@@ -40,6 +42,14 @@ class AdaptiveSampler:
         self.bin_clip = torch.repeat_interleave(torch.arange(self.num_clips, device=device), self.clip_num_bins)
         self.bin_local = torch.arange(self.num_bins, device=device) - self.clip_bin_offset[self.bin_clip]
         self.uniform = (cfg.uniform_ratio / self.clip_num_bins.float())[self.bin_clip]
+        # Smoothing kernel (BeyondMimic: size 3, lambda 0.8): (num_bins, K) indices of bins b..b+K-1, clamped to
+        # the last bin of b's clip (replicate padding per clip), and the normalised kernel weights.
+        k = max(1, int(cfg.kernel_size))
+        clip_last_bin = (self.clip_bin_offset + self.clip_num_bins - 1)[self.bin_clip]
+        ahead = torch.arange(self.num_bins, device=device).unsqueeze(1) + torch.arange(k, device=device)
+        self._kernel_index = torch.minimum(ahead, clip_last_bin.unsqueeze(1))
+        kernel = torch.tensor([float(cfg.kernel_lambda) ** i for i in range(k)], device=device)
+        self._kernel = kernel / kernel.sum()
         self.fail_ema = torch.zeros(self.num_bins, device=device)
         # The last frame would time out at once; a world starts at most one frame before it.
         self._last_start_of_clip = (self.clip_num_frames - 2).clamp_min(0)
@@ -61,8 +71,11 @@ class AdaptiveSampler:
 
     # ---------------------------------------------------------------------------------------- sampling
     def weights(self) -> torch.Tensor:
-        """Unnormalised per-bin sampling weights."""
-        return self.fail_ema + self.uniform
+        """Unnormalised per-bin sampling weights (failure EMA + uniform mass, smoothed by the kernel)."""
+        w = self.fail_ema + self.uniform
+        if self._kernel.numel() == 1:
+            return w
+        return (w[self._kernel_index] * self._kernel).sum(-1)
 
     def probabilities(self, clip: int | None = None) -> torch.Tensor:
         """Normalised bin probabilities over all bins, or over one clip's bins (for logging / tests)."""

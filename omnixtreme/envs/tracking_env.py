@@ -145,11 +145,15 @@ class TrackingEnv(VecEnv):
         self.dr.randomize(all_worlds)
         self._started = False
         self._extras_log: dict[str, torch.Tensor] = {}
+        self._obs_lookahead = int(cfg.observations.reference_lookahead)
+        if self._obs_lookahead < 0:
+            raise ValueError(f"observations.reference_lookahead must be >= 0, got {self._obs_lookahead}")
         ref = self._reset_worlds(all_worlds)
         self._started = True
         self._complete_reset_kinematics()
         self.state = self._compute_state(ref)
-        self._obs = self.observations.compute(self.state)
+        self._obs = (self.observations.compute(self._compute_obs_state(self._obs_reference(ref)))
+                     if self._obs_lookahead else self.observations.compute(self.state))
         if cfg.compile:
             self._compile_terms()
         if self.device.type == "cuda" and cfg.cuda_graph and getattr(sim, "use_cuda_graph", False):
@@ -268,6 +272,7 @@ class TrackingEnv(VecEnv):
             "kd": r.kd.tolist(), "action_scale": r.action_scale.tolist(), "control_dt": self.dt,
             "anchor_body": r.anchor_body, "tracked_bodies": list(self.body_names),
             "history_length": self.observations.K,
+            "reference_lookahead": self._obs_lookahead,
             "observation_layouts": {g: {"dim": lay.dim, "slices": lay.as_dict()}
                                     for g, lay in self.obs_layouts.items()},
         }
@@ -363,10 +368,17 @@ class TrackingEnv(VecEnv):
             joint_bias=self.dr.joint_bias, friction=self.dr.friction, motor_strength=self.dr.motor_strength,
         )
 
+    def _obs_reference(self, ref):
+        """The reference frame the observations show: `ref` (the current frame), or the frame
+        `observations.reference_lookahead` ahead (clamped to the clip's last frame by motion.get)."""
+        if not self._obs_lookahead:
+            return ref
+        return self.motion.get(self.clip_ids, self.frame_ids + self._obs_lookahead)
+
     def _observe_after_reset(self, ref) -> None:
         """Observations of the worlds as they are now; env.state is rebuilt lazily (see `state`)."""
         self._invalidate_state()
-        self._obs = self.observations.compute(self._compute_obs_state(ref))
+        self._obs = self.observations.compute(self._compute_obs_state(self._obs_reference(ref)))
 
     def reward_terms_now(self) -> dict[str, torch.Tensor]:
         """Unweighted value (N,) of every enabled reward term for the current state (tests, eval)."""

@@ -255,17 +255,42 @@ def test_adaptive_sampler_shifts_mass_to_failing_bins():
         s.record_failures(clip_ids, frame_ids, failed)
         s.step()
     p = s.probabilities(clip=0)
-    assert p[3] > 0.9 and p.argmax() == 3
+    # BeyondMimic's kernel puts the mass on the failing bin and the two before it (1 : 0.8 : 0.64).
+    assert p[1:4].sum() > 0.9 and p.argmax() == 3
     clips, fr = s.sample(4000)
     assert (clips == 0).float().mean() > 0.9
-    in_bin = ((fr >= 150) & (fr < 200) & (clips == 0)).float().mean()
-    assert in_bin > 0.85
+    in_bins = ((fr >= 50) & (fr < 200) & (clips == 0)).float().mean()
+    assert in_bins > 0.85
     # A world pinned to clip 1 still samples only clip 1's frames.
     c1, f1 = s.sample(1000, torch.ones(1000, dtype=torch.long))
     assert (c1 == 1).all() and (f1 < 99).all() and (f1 >= 0).all()
     assert (f1 < 50).float().mean().item() == pytest.approx(0.5, abs=0.06)
     # Frames always stay inside their clip, one before the last.
     assert (fr <= torch.tensor([248, 98])[clips]).all()
+
+
+def test_adaptive_sampler_kernel_raises_the_lead_in_bins_within_the_clip():
+    """BeyondMimic smooths the bin weights with a non-causal kernel (size 3, lambda 0.8): a failure in bin b
+    also raises bins b-1 and b-2, so worlds start a little before the hard part; never across clips."""
+    frames = torch.tensor([250, 100])  # clip 0: bins 0..4, clip 1: bins 5..6
+    s = AdaptiveSampler(SamplerConfig(), frames, 0.02, "cpu")
+    s.fail_ema[3] = 100.0  # clip 0, bin 3
+    s.fail_ema[5] = 100.0  # clip 1, bin 0: must not leak into clip 0's last bin
+    p = s.probabilities(clip=0)
+    assert p[2] / p[3] == pytest.approx(0.8, rel=1e-3)
+    assert p[1] / p[3] == pytest.approx(0.64, rel=1e-3)
+    assert p[4] < 0.01 and p[0] < 0.01
+    # The last bin of a clip is repeated past its end: a failure there keeps its full weight.
+    s.fail_ema.zero_()
+    s.fail_ema[4] = 100.0
+    w = s.weights()
+    assert w[4].item() == pytest.approx(100.0 + 0.1 / 5, rel=1e-5)
+    assert w[3].item() == pytest.approx(100.0 * 1.44 / 2.44 + 0.1 / 5, rel=1e-5)
+    assert w[5].item() == pytest.approx(0.1 / 2, rel=1e-5)
+    # kernel_size=1: the plain failure EMA (no smoothing).
+    s1 = AdaptiveSampler(SamplerConfig(kernel_size=1), frames, 0.02, "cpu")
+    s1.fail_ema[3] = 100.0
+    assert s1.probabilities(clip=0)[2] < 0.01
 
 
 def test_sampler_uniform_and_start_modes():

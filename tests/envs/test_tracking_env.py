@@ -81,6 +81,33 @@ def test_random_actions_steps_finite(env):
                                torch.where(dones.unsqueeze(-1), torch.zeros_like(a), a))
 
 
+def test_reference_lookahead_shows_the_frame_the_next_reward_uses(robot, motion):
+    """reference_lookahead=1 (BeyondMimic): the observation carries the reference frame that the reward and
+    terminations after the next action compare with; 0 (default): the current frame, one behind it."""
+    start = torch.tensor([5, 7, 9, 11])
+    for look in (0, 1):
+        cfg = coerce_config({"env": {"num_envs": NUM, "dr": "none", "seed": 1,
+                                     "observations": {"reference_lookahead": look}}})
+        env = make_env("g1_tracking", cfg, motion=motion, robot=robot)
+        sl = env.obs_layouts["policy"].slices["ref_joint_pos"]
+        obs, _ = env.reset_to(torch.tensor([0, 1, 0, 1]), start)
+        shown = obs["policy"][:, sl].clone()
+        env.step(torch.zeros(NUM, 29))
+        used = env.state.ref_joint_pos  # the frame this step's reward and terminations compared with
+        assert env.export_metadata()["reference_lookahead"] == look
+        if look:
+            torch.testing.assert_close(shown, used)
+            # Clamped at the clip's last frame.
+            last = env.clip_num_frames[env.clip_ids] - 1
+            env.frame_ids.copy_(last)
+            env._observe_after_reset(env.reference())
+            torch.testing.assert_close(env.get_observations()["policy"][:, sl], env.reference().joint_pos)
+        else:
+            assert not torch.allclose(shown, used)
+            torch.testing.assert_close(shown, motion.get(env.clip_ids, start).joint_pos)
+        env.close()
+
+
 def test_timeout_at_clip_end_and_reset(env, motion):
     env.reset()
     # Put every world two frames before the end of its clip: the next step is not done, the one after is.
