@@ -62,8 +62,12 @@ class MLPActor(nn.Module):
 
 def _actor_tensors(actor: nn.Module) -> tuple[dict[str, torch.Tensor], float]:
     """Export tensors of an rsl-rl MLPModel actor (deterministic head checked)."""
+    from rsl_rl.modules.distribution import GaussianDistribution
+
+    from omnixtreme.policies.distributions import SyncFreeGaussian
+
     dist = getattr(actor, "distribution", None)
-    if dist is not None and type(dist).__name__ not in ("GaussianDistribution",):
+    if dist is not None and type(dist) not in (GaussianDistribution, SyncFreeGaussian):  # mean = the MLP output
         raise ValueError(f"export: actors with a {type(dist).__name__} head are not supported (Gaussian only)")
     tensors = {f"mlp.{k}": v.detach().to(torch.float16).contiguous().cpu() for k, v in actor.mlp.state_dict().items()}
     norm = actor.obs_normalizer

@@ -35,8 +35,9 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         if batched:
             model.update(class_name="omnixtreme.policies.batched_mlp:BatchedMLPModel", num_experts=num_experts)
         if stochastic:
-            model["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": stage.init_noise_std,
-                                         "std_type": "scalar"}
+            # rsl-rl's GaussianDistribution, sampled without a host read (omnixtreme/policies/distributions.py)
+            model["distribution_cfg"] = {"class_name": "omnixtreme.policies.distributions:SyncFreeGaussian",
+                                         "init_std": stage.init_noise_std, "std_type": "scalar"}
         return model
 
     return {

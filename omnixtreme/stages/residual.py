@@ -80,8 +80,8 @@ def runner_config(st: DictConfig) -> dict:
         "algorithm": {"class_name": "PPO", **OmegaConf.to_container(st.ppo, resolve=True)},
         "actor": {"class_name": "MLPModel", "hidden_dims": actor_dims, "activation": st.activation,
                   "obs_normalization": True,
-                  "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": float(st.init_noise_std),
-                                       "std_type": "scalar"}},
+                  "distribution_cfg": {"class_name": "omnixtreme.policies.distributions:SyncFreeGaussian",
+                                       "init_std": float(st.init_noise_std), "std_type": "scalar"}},
         "critic": {"class_name": "MLPModel", "hidden_dims": list(st.critic_hidden_dims), "activation": st.activation,
                    "obs_normalization": True},
         "logger": "tensorboard", "multi_gpu": None, "check_for_nan": False,  # see stages/expert.py: guard_rollout
