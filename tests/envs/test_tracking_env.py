@@ -118,7 +118,8 @@ def test_timeout_at_clip_end_and_reset(env, motion):
     assert not d1.any()
     assert d2.all() and e2["time_outs"].all()
     assert (env.episode_length_buf == 0).all()
-    assert (env.frame_ids <= last - 1).all()  # new start frames were drawn
+    # new start frames were drawn, off the end of the (possibly newly drawn) clip
+    assert (env.frame_ids < env.clip_num_frames[env.clip_ids] - 1).all()
     assert (env.action == 0).all()
 
 
