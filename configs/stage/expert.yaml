@@ -1,6 +1,7 @@
 # Stage 1: one PPO expert per motion (BeyondMimic rewards), rsl-rl OnPolicyRunner.
 name: expert
 batched: false            # true: one expert per clip of `motion` (a folder) in one process, disjoint world groups
+per_expert_std: true      # batched: one action-noise std per expert (num_envs divisible by the clip count); false: shared
 max_iterations: 5
 max_minutes: null         # wall-clock training budget [min] of this process (resume=true gets a new one): stop and checkpoint; null = none
 num_steps_per_env: 24

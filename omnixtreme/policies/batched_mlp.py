@@ -152,9 +152,10 @@ class BatchedMLPModel(MLPModel):
     def expert_actor_state(self, expert: int) -> dict[str, torch.Tensor]:
         """State dict of expert `expert` as a plain rsl-rl MLPModel actor (mlp.*, obs_normalizer.*, std)."""
         state = {f"mlp.{k}": v for k, v in self.mlp.expert_state_dict(expert).items()}
+        per_expert = getattr(self.distribution, "num_experts", 1) > 1  # ExpertGaussian: std row of this expert
         for key, value in self.state_dict().items():
             if not key.startswith("mlp."):
-                state[key] = value.clone()
+                state[key] = (value[expert] if per_expert and key == "distribution.std_param" else value).clone()
         return state
 
 
@@ -201,6 +202,9 @@ def use_expert_major_layout(runner, num_experts: int) -> bool:
     consecutive groups); returns whether it did."""
     storage = runner.alg.storage
     if storage.num_envs % num_experts:
+        if getattr(runner.alg.actor.distribution, "num_experts", 1) > 1:
+            raise ValueError(f"per-expert action std needs num_envs ({storage.num_envs}) divisible by the "
+                             f"{num_experts} experts (equal world groups), or stage.per_expert_std=false")
         return False
     for model in (runner.alg.actor, runner.alg.critic):
         model.mlp.expert_major = True

@@ -35,9 +35,15 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         if batched:
             model.update(class_name="omnixtreme.policies.batched_mlp:BatchedMLPModel", num_experts=num_experts)
         if stochastic:
-            # rsl-rl's GaussianDistribution, sampled without a host read (omnixtreme/policies/distributions.py)
-            model["distribution_cfg"] = {"class_name": "omnixtreme.policies.distributions:SyncFreeGaussian",
+            # rsl-rl's GaussianDistribution, sampled without a host read (omnixtreme/policies/distributions.py);
+            # batched experts: one std per expert (ExpertGaussian) unless stage.per_expert_std=false
+            dist = "SyncFreeGaussian"
+            if batched and num_experts > 1 and bool(stage.get("per_expert_std", True)):
+                dist = "ExpertGaussian"
+            model["distribution_cfg"] = {"class_name": f"omnixtreme.policies.distributions:{dist}",
                                          "init_std": stage.init_noise_std, "std_type": "scalar"}
+            if dist == "ExpertGaussian":
+                model["distribution_cfg"]["num_experts"] = num_experts
         return model
 
     return {
