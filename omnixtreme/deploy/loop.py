@@ -2,8 +2,8 @@
 
 Per tick i (reference frame i of the clip):
   state = backend.read_state()                                   # q, dq, IMU quaternion / gyro only
-  out = policy.run(joint_pos=q, joint_vel=dq, imu_quat, imu_gyro, last_action, ref_joint_pos/vel[i],
-                   ref_torso_quat[i], history, noise)            # the graph builds p, c, h and the torso FK
+  out = policy.run(joint_pos=q, joint_vel=dq, imu_quat, imu_gyro, last_action, ref_joint_pos/vel[i + L],
+                   ref_torso_quat[i + L], history, noise)        # L: metadata reference_lookahead (training's)
   history <- history[1:] + [out.p]                               # env semantics: zeros after reset, oldest first
   last_action <- out.action;  backend.write_command(LowCmd(q=out.q_target, kp, kd));  backend.wait_tick()
 The gains, the default pose and dt come from the ONNX metadata, never from the training code, so the same
@@ -61,6 +61,7 @@ class DeployLoop:
             raise ValueError(f"policy {policy.path}: control_dt {m['control_dt']} != backend {backend.control_dt}")
         self.kp, self.kd = np.asarray(m["kp"]), np.asarray(m["kd"])
         self.K, self.p_dim = int(m["history_length"]), int(m["inputs"]["history"][1])
+        self.lookahead = int(m.get("reference_lookahead", 0))  # frames ahead the ref_* inputs show (training's)
         self.anchor = list(robot.tracked_bodies).index(robot.anchor_body)
         self.lib_idx = [list(motion.body_names).index(b) for b in robot.tracked_bodies]  # library may hold more
         self.ee = torch.tensor([list(robot.tracked_bodies).index(b) for b in robot.end_effector_bodies])
@@ -93,7 +94,7 @@ class DeployLoop:
         t_next = time.perf_counter()
         while frame < last:
             st = self.backend.read_state()
-            ref = self._ref(frame)
+            ref = self._ref(min(frame + self.lookahead, n_frames - 1))
             anchor_quat = ref.body_quat_w[:, self.lib_idx[self.anchor]]
             inputs = dict(joint_pos=st.q[None], joint_vel=st.dq[None], imu_quat=st.imu_quat[None],
                           imu_gyro=st.imu_gyro[None], last_action=last_action, ref_joint_pos=ref.joint_pos.numpy(),

@@ -225,6 +225,13 @@ class TrackingEnvConfig:
         return cfg
 
 
+def reference_lookahead_of(train_config) -> int:
+    """`observations.reference_lookahead` a policy was trained with, from its saved train config (0 when the
+    config predates the field or is missing): whatever runs the policy must show it that reference frame."""
+    obs = (train_config or {}).get("observations") or {}
+    return int(obs.get("reference_lookahead", 0) or 0)
+
+
 def register_configs() -> None:
     """Register the env config (group `env`, name `g1_tracking`) and the DR presets (group `dr`) with Hydra."""
     from hydra.core.config_store import ConfigStore

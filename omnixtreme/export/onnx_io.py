@@ -22,7 +22,7 @@ FORMAT = "omnixtreme.deploy_graph.v1"
 
 
 def graph_metadata(graph: DeployGraph, robot: RobotConfig, control_dt: float = 0.02, physics_dt: float = 0.005,
-                   source: str = "") -> dict[str, object]:
+                   source: str = "", reference_lookahead: int = 0) -> dict[str, object]:
     """Everything a runtime needs besides the weights (values are JSON-serialisable)."""
     from omnixtreme.policies.residual import residual_layout
 
@@ -37,6 +37,8 @@ def graph_metadata(graph: DeployGraph, robot: RobotConfig, control_dt: float = 0
         "format": FORMAT, "joint_names": list(robot.joint_names), "kp": robot.kp.tolist(), "kd": robot.kd.tolist(),
         "action_scale": robot.action_scale.tolist(), "default_joint_pos": robot.q0.tolist(),
         "control_dt": control_dt, "physics_dt": physics_dt, "history_length": K, "action_clip": graph.action_clip,
+        # the ref_* inputs are the clip's frame (current tick + this), as in training (observations.reference_lookahead)
+        "reference_lookahead": int(reference_lookahead),
         "euler_steps": graph.steps, "quaternion_order": "wxyz",
         "inputs": {n: shapes[n] for n in INPUT_NAMES}, "outputs": {n: out_shapes[n] for n in OUTPUT_NAMES},
         "observation_layout": {"dim": student.dim, "slices": student.as_dict()},

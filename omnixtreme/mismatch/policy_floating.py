@@ -87,6 +87,9 @@ class ExpertDriver:
         self.motion = exc.motion if hasattr(exc.motion, "get_clip") else MotionLibrary.load(
             exc.motion, robot, "cpu", control_dt=plant.control_dt)
         self.clip, self.exc = int(exc.clip), exc
+        from omnixtreme.envs.config import reference_lookahead_of
+
+        self.lookahead = reference_lookahead_of(self.meta.get("train_config"))  # frames ahead its obs shows
         self.n_frames = int(self.motion.clip_num_frames[self.clip])
         tracked = tuple(robot.tracked_bodies)
         self.lib_idx = torch.tensor([list(self.motion.body_names).index(b) for b in tracked])
@@ -274,7 +277,8 @@ def policy_recording(plant: Plant, exc: PolicyExcitation, effects: list[Effect] 
             if term and term_at is None:
                 term_at = (k - settle) * fp.control_dt
         qpos[k], qvel[k] = data.qpos, data.qvel
-        targets[k] = driver.act(driver.observe(data, fp, ref, bias))
+        obs_ref = driver.reference(exc.start_frame + k + driver.lookahead)[0] if driver.lookahead else ref
+        targets[k] = driver.act(driver.observe(data, fp, obs_ref, bias))
         rows = _delayed(fp, t_all, targets, k, delay) if np.any(delay) else np.repeat(targets[k][None], d, 0)
         for s in range(d):
             data.ctrl[:] = fp.actuator_torque(data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids], rows[s], robot.kp,

@@ -49,7 +49,9 @@ from tqdm import tqdm
 
 from omnixtreme import distributed
 from omnixtreme.config import ConfigError
-from omnixtreme.stages.distill_utils import Timer, gpu_memory, gradient_steps, inference_benchmark, resume_student
+from omnixtreme.envs.config import reference_lookahead_of
+from omnixtreme.stages.distill_utils import (Timer, check_lookahead, gpu_memory, gradient_steps, inference_benchmark,
+                                             resume_student)
 
 
 @dataclass
@@ -177,7 +179,10 @@ def make_env_and_teachers(cfg: DictConfig, s: DistillConfig):
     if env.observations.layouts["policy"].dim != teachers.metas[0]["obs_dim"]:
         raise ConfigError(f"experts: obs dim {teachers.metas[0]['obs_dim']} != the env's policy group "
                           f"{env.observations.layouts['policy'].dim}")
+    check_lookahead(env, {name: reference_lookahead_of(m.get("train_config"))
+                          for name, m in zip(teachers.names, teachers.metas)}, "experts")
     return env, teachers, raw
+
 
 
 def run(cfg: DictConfig, run_dir: Path) -> dict:

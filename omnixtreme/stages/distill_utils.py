@@ -1,4 +1,5 @@
-"""Measurement helpers of the distill stage: phase timers without host syncs, inference benchmark, GPU memory."""
+"""Helpers of the distill stage: phase timers without host syncs, inference benchmark, GPU memory, resume, the
+reference-lookahead check shared with the residual and student stages."""
 
 from __future__ import annotations
 
@@ -84,6 +85,18 @@ def resume_student(run_dir, model, optimizer, device) -> tuple[int, list]:
     optimizer.load_state_dict(saved["optimizer"])
     print(f"resumed from {last} (iteration {saved['iteration']})")
     return int(saved["iteration"]) + 1, list(saved.get("history", []))
+
+
+def check_lookahead(env, trained: dict[str, int], what: str) -> None:
+    """Every policy must see the reference frame it was trained on (`observations.reference_lookahead`)."""
+    env_l = int(env.cfg.observations.reference_lookahead)
+    wrong = {name: l for name, l in trained.items() if l != env_l}
+    if wrong:
+        from omnixtreme.config import ConfigError
+
+        raise ConfigError(f"{what}: trained with observations.reference_lookahead {sorted(set(wrong.values()))} "
+                          f"({', '.join(sorted(wrong))}), this run uses {env_l}: pass "
+                          f"++observations.reference_lookahead={next(iter(wrong.values()))}")
 
 
 def gradient_steps(student, optimizer, buffer, steps: int, batch_size: int, max_grad_norm: float) -> torch.Tensor:

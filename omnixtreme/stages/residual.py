@@ -31,6 +31,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from omnixtreme import distributed
 from omnixtreme.config import PROJECT_ROOT, ConfigError
+from omnixtreme.envs.config import reference_lookahead_of
+from omnixtreme.stages.distill_utils import check_lookahead
 from omnixtreme.stages.expert import _attach_progress_bar, env_config, latest_checkpoint, learn_within_budget
 from omnixtreme.stages.history import TrainingHistory
 
@@ -109,6 +111,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         raise ConfigError(f"stage.critic_warmup_iterations: {warmup} must lie in [0, stage.max_iterations]")
     torch.manual_seed(int(cfg.seed))
     env = make_env("g1_tracking", residual_env_config(cfg))
+    check_lookahead(env, {str(saved["path"]): reference_lookahead_of(saved.get("train_config"))}, "base")
     if bool(st.power_penalty) != bind_knee_power(env):
         raise ConfigError("stage.power_penalty: the knee_power reward term is not in the env's reward manager")
     venv = ResidualEnv(env, base, seed=int(cfg.seed) + int(st.seed_offset))

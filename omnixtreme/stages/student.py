@@ -108,6 +108,10 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     t_dim = env.obs_layouts["teacher"].dim
     if getattr(teacher.actor, "obs_dim", t_dim) != t_dim:
         raise ConfigError(f"stage.teacher: obs dim {teacher.actor.obs_dim} != the env's teacher group {t_dim}")
+    from omnixtreme.envs.config import reference_lookahead_of
+    from omnixtreme.stages.distill_utils import check_lookahead
+
+    check_lookahead(env, {str(s.teacher): reference_lookahead_of(teacher.train_config)}, "stage.teacher")
     dims = dict(obs_dim=env.obs_layouts["student"].dim, action_dim=env.num_actions)
     base = MLPStudentConfig.tiny(**dims) if s.size == "tiny" else MLPStudentConfig(**dims)
     try:

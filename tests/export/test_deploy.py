@@ -79,6 +79,23 @@ def test_reference_pd_tracks_the_clip_in_the_mujoco_plant(robot, motion, onnx_po
     assert np.allclose(calls[1]["last_action"], ((calls[0]["ref_joint_pos"] - policy.q0) / policy.scale), atol=1e-5)
 
 
+def test_reference_lookahead_of_the_metadata_picks_the_ref_inputs(robot, motion, onnx_policy):
+    """A policy trained with observations.reference_lookahead = 1 gets clip frame i + 1 at tick i."""
+    frames = {}
+    for lookahead in (0, 1):
+        backend = MuJoCoBackend(robot, "envelope", physics_dt=0.005, control_dt=0.02)
+        policy = ReferencePD(OnnxPolicy(onnx_policy))
+        policy.metadata = {**policy.metadata, "reference_lookahead": lookahead}
+        loop = DeployLoop(policy, backend, robot, motion, cfg=DeployConfig(max_steps=5))
+        loop.reset_plant()
+        loop.run()
+        frames[lookahead] = [c["ref_joint_pos"] for c in policy.calls]
+    ref = motion.get(torch.zeros(6, dtype=torch.long), torch.arange(6)).joint_pos.numpy()
+    for i in range(5):
+        assert np.allclose(frames[0][i][0], ref[i]) and np.allclose(frames[1][i][0], ref[i + 1])
+    assert not np.allclose(ref[0], ref[1])  # the squat moves between frames: the test can tell them apart
+
+
 def test_onnx_sim2sim_run_and_recording(robot, motion, onnx_policy, tmp_path):
     rec_path = tmp_path / "run.npz"
     out = run_sim2sim(onnx_policy, SQUAT, robot, cfg=DeployConfig(max_steps=40, stop_on_termination=False),

@@ -106,3 +106,18 @@ def test_replay_buffer_is_a_ring():
     obs, act = buf.sample(100)
     assert obs.dtype == torch.float32 and set(act[:, 0].tolist()) <= {0.0, 1.0, 2.0}
     assert buf.memory_bytes() == 5 * 2 * 2 + 5 * 1 * 4
+
+
+def test_policies_must_see_the_reference_frame_they_were_trained_on():
+    from types import SimpleNamespace
+
+    from omnixtreme.config import ConfigError
+    from omnixtreme.envs.config import reference_lookahead_of
+    from omnixtreme.stages.distill_utils import check_lookahead
+
+    assert reference_lookahead_of(None) == 0 and reference_lookahead_of({"observations": {"groups": ["policy"]}}) == 0
+    assert reference_lookahead_of({"observations": {"reference_lookahead": 1}}) == 1
+    env = SimpleNamespace(cfg=SimpleNamespace(observations=SimpleNamespace(reference_lookahead=0)))
+    check_lookahead(env, {"walk": 0, "jump": 0}, "experts")
+    with pytest.raises(ConfigError, match=r"experts: trained with observations.reference_lookahead \[1\] \(jump\)"):
+        check_lookahead(env, {"walk": 0, "jump": 1}, "experts")
