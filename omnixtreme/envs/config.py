@@ -119,8 +119,9 @@ class ObservationConfig:
     """Reference frame the observations show, relative to the robot's current frame (clamped to the clip's
     last frame). 0: the current frame; the reward after the next action is measured against frame + 1, which the
     policy never sees. 1: BeyondMimic / mjlab (their command advances before the observation, so the policy sees
-    the very frame the next reward and termination compare with). The deploy loop and the mismatch tool feed the
-    current frame: keep 0 for policies they run until they honour this field."""
+    the very frame the next reward and termination compare with). Saved with every policy: the ONNX metadata, the
+    deploy loop and the mismatch tool's policy driver follow it; distill / residual / student refuse teachers or a
+    base trained with another value."""
 
 
 # ---------------------------------------------------------------------------------------------- sampling
