@@ -2,7 +2,9 @@
 recording of the robot on the floor; the same selection, intervals and verdict logic as the gantry path.
 
 1. Sensor noise of every group (joint q, qd; base position, orientation, linear and angular velocity) from the
-   recording's own high-frequency content (`floating.hf_noise`: what a local cubic leaves).
+   recording's own high-frequency content (`floating.hf_noise`: what a local cubic leaves); for q and qd the lower
+   of that and the nominal plant's one-tick calibration (`sensor_noise`: under a 50-Hz policy the local cubic
+   keeps the per-tick target kinks as noise).
 2. Multiple-shooting replay in 0.4-s windows (open loop a standing humanoid topples with a time constant of
    ~0.25 s) with the full state reset at every window start to the foot-consistent base state
    (`floating.foot_consistent_states`): a reset to the raw motion-capture pose tilts the feet 0.1-0.3 mm into
@@ -145,6 +147,33 @@ class OneTick:
 
     def chi2(self, effects, ticks) -> float:
         return float(np.sum(self.residual(effects, ticks) ** 2))
+
+
+JOINT_GROUPS = ("q", "qd")
+"""Noise groups calibrated on the one-tick predictions where that is lower than the high-frequency estimate."""
+
+
+def sensor_noise(fp: FloatingPlant, rec: Recording) -> tuple[dict, dict]:
+    """Sensor noise variance of every group: the recording's high-frequency content (`floating.hf_noise`), and for
+    the joint groups q and qd the lower of that and the one-tick calibration (`OneTick` with var=None: the
+    nominal plant's one-tick predictions from the measured states, whose mean squares are linear in the group
+    variances, fitted robustly over the 35 DOFs).
+
+    What a local cubic leaves of a signal is its noise only if the motion is smooth over 7 ticks: standing, both
+    estimates agree (seed-31 standing cases: hf / true std 1.0-1.1); walking under a 50-Hz policy, every tick's new
+    target puts a kink into every joint's velocity and the local cubic keeps that motion too (hf / true std 3-12
+    for q, 3-19 for qd on the seed-31 walking cases), while the one-tick predictions know the targets (0.98-1.02).
+    Both only ever overestimate (unmodelled motion, a mismatched joint), hence the minimum. The base groups keep
+    the high-frequency estimate: in the one-tick fit base_rot and base_angvel trade off through the stiff
+    contacts (a tilted pose and a base spin move the same predicted velocities), so it is not identified there.
+    Returns ({group: variance}, {group: "hf" | "one-tick"})."""
+    var = {g: s ** 2 for g, s in hf_noise(rec).items()}
+    how = {g: "hf" for g in var}
+    tick = OneTick(fp, rec).var
+    for g in JOINT_GROUPS:
+        if tick[g] < var[g]:
+            var[g], how[g] = tick[g], "one-tick"
+    return var, how
 
 
 def _fit_friction(ot: OneTick, base_effects: list, train: np.ndarray, replay=None) -> WholeBodyClaim:
@@ -534,7 +563,7 @@ def diagnose_floating(plant, rec: Recording, cfg):
     held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
     train = np.setdiff1d(np.arange(nwin), held)
     base = rp.run()
-    var = {g: s ** 2 for g, s in hf_noise(rec).items()}
+    var, noise_how = sensor_noise(fp, rec)
     ot = OneTick(fp, rec, var=var)
     floor = _twin_floor(rp, var, [], base)
     bj = joints_only(base)
@@ -553,8 +582,9 @@ def diagnose_floating(plant, rec: Recording, cfg):
     r0 = ot.residual([], np.arange(ot.n))
     diag.torque_chi2 = np.mean(r0 ** 2, 0)[6:]
     diag.notes.append("floating base: whole-body effects (mass_offset, ground_friction) fitted on foot-consistent "
-                      "window replays; sensor noise from the recording's high-frequency content: "
-                      + ", ".join(f"{g} {np.sqrt(var[g]):.2e}" for g in NOISE_GROUPS))
+                      "window replays; sensor noise (std; hf = the recording's high-frequency content, one-tick = "
+                      "the nominal plant's one-tick predictions): "
+                      + ", ".join(f"{g} {np.sqrt(var[g]):.2e} ({noise_how[g]})" for g in NOISE_GROUPS))
     claims: list[WholeBodyClaim] = []
     cache: dict = {}
     for _ in range(len(FAMILIES)):

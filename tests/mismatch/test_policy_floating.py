@@ -152,3 +152,24 @@ def test_contact_aware_start_states_follow_a_stepping_robot(plant, motion):
     assert stand[True][1].all()
     np.testing.assert_allclose(stand[True][2], stand[False][2], atol=1e-12)
     np.testing.assert_allclose(stand[True][3], stand[False][3], atol=1e-9)
+
+
+def test_sensor_noise_of_a_policy_run_from_one_tick_predictions(plant, motion):
+    """Under a 50-Hz policy every tick's new target puts a kink into every joint's velocity, which a local cubic
+    keeps as 'noise' (`floating.hf_noise` overestimates q and qd several-fold on a stepping run);
+    `floating_diagnose.sensor_noise` takes the joint groups from the nominal plant's one-tick predictions, which
+    know the targets, and keeps the high-frequency estimate where that is the lower one (standing: both agree)."""
+    from omnixtreme.mismatch.floating import hf_noise
+    from omnixtreme.mismatch.floating_diagnose import sensor_noise
+    from omnixtreme.mismatch.simulate import SensorNoise
+
+    noise = SensorNoise(2e-4, 0.01, 2e-4, 1e-3, 0.01, 0.01)
+    rec, _ = policy_recording(plant, PolicyExcitation(WALTZ, motion, clip=1, duration_s=3.0, start_frame=20), [],
+                              noise, seed=2)
+    hf = hf_noise(rec)
+    var, how = sensor_noise(plant.floating_twin(), rec)
+    for g, true in (("q", noise.q_std), ("qd", noise.qd_std)):
+        assert hf[g] > 1.5 * true  # what the high-frequency estimate alone gave
+        assert how[g] == "one-tick" and np.sqrt(var[g]) == pytest.approx(true, rel=0.1), g
+    for g in ("base_pos", "base_rot", "base_linvel", "base_angvel"):
+        assert how[g] == "hf" and var[g] == pytest.approx(hf[g] ** 2)
