@@ -177,8 +177,7 @@ def expert_major_mini_batches(storage, num_experts: int):
         device = storage.device
         # flat index t * N + n of sample j of expert e: world n = e * G + j % G, step t = j // G
         group = num_envs // num_experts
-        j = torch.stack([torch.randperm(per_expert, device=device) for _ in range(num_experts)])
-        j = j[:, :chunk * num_mini_batches]
+        j = torch.rand(num_experts, per_expert, device=device).argsort(dim=1)[:, :chunk * num_mini_batches]
         experts = torch.arange(num_experts, device=device).unsqueeze(1)
         flat = (j // group) * num_envs + experts * group + j % group            # (E, M * chunk)
         observations = storage.observations.flatten(0, 1)
@@ -203,7 +202,9 @@ def use_expert_major_layout(runner, num_experts: int) -> bool:
     storage = runner.alg.storage
     if storage.num_envs % num_experts:
         if getattr(runner.alg.actor.distribution, "num_experts", 1) > 1:
-            raise ValueError(f"per-expert action std needs num_envs ({storage.num_envs}) divisible by the "
+            from omnixtreme.config import ConfigError
+
+            raise ConfigError(f"per-expert action std needs num_envs ({storage.num_envs}) divisible by the "
                              f"{num_experts} experts (equal world groups), or stage.per_expert_std=false")
         return False
     for model in (runner.alg.actor, runner.alg.critic):

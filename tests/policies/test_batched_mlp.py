@@ -137,3 +137,23 @@ def test_expert_major_mini_batches_are_stratified_and_cover_every_sample_once():
     assert sorted(seen) == list(range(48))
     # the second epoch reuses the shuffle (as rsl-rl's generator), so PPO sees the same mini-batches again
     torch.testing.assert_close(batches[3].advantages, batches[0].advantages)
+
+
+def test_unequal_world_groups_fall_back_unless_each_expert_has_its_own_std():
+    from types import SimpleNamespace
+
+    import pytest
+
+    from omnixtreme.config import ConfigError
+    from omnixtreme.policies.batched_mlp import use_expert_major_layout
+
+    def runner(num_envs, dist_experts):
+        model = SimpleNamespace(mlp=SimpleNamespace(expert_major=False),
+                                distribution=SimpleNamespace(num_experts=dist_experts))
+        return SimpleNamespace(alg=SimpleNamespace(storage=_storage(num_envs=num_envs, experts=3), actor=model,
+                                                   critic=model))
+
+    assert use_expert_major_layout(runner(6, 3), 3) is True
+    assert use_expert_major_layout(runner(7, 1), 3) is False  # shared std: the packed path handles it
+    with pytest.raises(ConfigError, match="divisible"):
+        use_expert_major_layout(runner(7, 3), 3)
