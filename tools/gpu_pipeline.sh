@@ -10,6 +10,7 @@
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and with
 #             sim.sensors=true / sim.jacobian=dense), then
 #             tools/env_profile.py (GPU time of one env step by phase and kernel)
+#   ppo_profile  tools/ppo_profile.py on the batched experts of $CLIPS: one PPO iteration's wall-clock by phase
 #   teacher   ExBody2 teacher (privileged PPO, reward=exbody2, motor-strength DR) on $CLIPS for $MIN minutes, and
 #             beside it the CVAE motion synthesis on all of shared_motions
 #   students  ExBody2 students from that teacher side by side ($MIN each): H=10 DAgger, H=10 without DAgger,
@@ -20,7 +21,7 @@
 #   OUT=$OUT bash tools/gpu_pipeline.sh experts
 # Dry run of the plumbing on the CPU: DEVICE=cpu WORLDS=16 MIN=0.05 EXTRA="stage.size=tiny" EVAL_EXTRA="num_rollouts=1"
 set -uo pipefail
-PHASE=${1:?phase: experts | distill | residual | teacher | students | bench | expert_ab}
+PHASE=${1:?phase: experts | distill | residual | teacher | students | bench | ppo_profile | expert_ab}
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
 MIN=${MIN:-6}
 DEVICE=${DEVICE:-cuda}; EXTRA=${EXTRA:-}; EVAL_EXTRA=${EVAL_EXTRA:-}   # EXTRA: distill / residual overrides
@@ -161,6 +162,12 @@ expert_ab)
   wait
   for f in outputs/expert_ab_*.txt; do echo "== $f"; log 3 < "$f"; done | tee "$OUT/expert_ab_logs.txt"
   tar czf "$OUT/expert_ab.tgz" outputs/expert_ab_*/{history.json,summary.json}
+  ;;
+ppo_profile)
+  clip_folder
+  # where one PPO iteration's wall-clock goes (env / act / storage / logging / update; host syncs of the update)
+  python3 tools/ppo_profile.py --device cuda --worlds ${WORLDS:-8192} --motion gpu_clips $EXPERT_EXTRA \
+    --out "$OUT/ppo_profile.json" 2>&1 | log 40
   ;;
 bench)
   # BENCH_VARIANTS / TESTS=0 / PROFILE=0: a shorter call when device time is short
