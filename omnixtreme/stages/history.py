@@ -38,6 +38,7 @@ class TrainingHistory:
         self._count = torch.zeros(len(self.clip_names), device=self.device)
         self._seen = False
         self._streak: dict[tuple[str, str], int] = {}
+        self._last_wall: float | None = None  # this process's previous end_iteration (none after a resume)
         for name in ["all", *self.clip_names]:
             self.time_to_mm.setdefault(name, {f"{t:.0f}": None for t in TARGETS_MM})
 
@@ -72,6 +73,10 @@ class TrainingHistory:
         row = {"iteration": it, "wall_s": wall, "collect_s": collect_time, "learn_s": learn_time,
                "env_steps_per_s": steps_per_env * num_envs / (collect_time + learn_time),
                "collect_env_steps_per_s": steps_per_env * num_envs / collect_time}
+        if self._last_wall is not None and wall > self._last_wall:
+            # iteration to iteration, with what rsl-rl's clocks leave out (logging, checkpoints, the progress bar)
+            row["wall_env_steps_per_s"] = steps_per_env * num_envs / (wall - self._last_wall)
+        self._last_wall = wall
         if logger.rewbuffer:
             row["reward"] = statistics.mean(logger.rewbuffer)
             row["episode_length"] = statistics.mean(logger.lenbuffer)
@@ -96,9 +101,11 @@ class TrainingHistory:
     def summary(self) -> dict:
         last = self.rows[-1] if self.rows else {}
         throughput = [r["env_steps_per_s"] for r in self.rows[1:]] or [r["env_steps_per_s"] for r in self.rows]
+        wall = [r["wall_env_steps_per_s"] for r in self.rows if "wall_env_steps_per_s" in r]
         return {
             "wall_s": last.get("wall_s"),
             "ppo_env_steps_per_s": statistics.median(throughput) if throughput else None,
+            "wall_env_steps_per_s": statistics.median(wall) if wall else None,
             "final_mpjpe_mm": last.get("mpjpe_mm"),
             "final_per_clip_mpjpe_mm": last.get("per_clip_mpjpe_mm"),
             "time_to_mpjpe_s": self.time_to_mm,

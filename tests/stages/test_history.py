@@ -22,3 +22,15 @@ def test_per_clip_error_and_sustained_time_to_target():
     assert reached["a"]["50"] == h.rows[2]["wall_s"]
     assert reached["a"]["40"] is None
     assert reached["b"]["50"] is None
+
+
+def test_wall_clock_throughput_counts_time_outside_rsl_rl_clocks():
+    import time
+
+    h = TrainingHistory(["a"], torch.device("cpu"))
+    first = h.end_iteration(0, FakeLogger(), collect_time=1e-3, learn_time=1e-3, num_envs=4, steps_per_env=2)
+    time.sleep(0.05)  # logging / checkpoints between rsl-rl's clocks: wall throughput must see them
+    second = h.end_iteration(1, FakeLogger(), collect_time=1e-3, learn_time=1e-3, num_envs=4, steps_per_env=2)
+    assert "wall_env_steps_per_s" not in first
+    assert second["wall_env_steps_per_s"] < 8 / 0.05 < second["env_steps_per_s"]
+    assert h.summary()["wall_env_steps_per_s"] == second["wall_env_steps_per_s"]
