@@ -9,6 +9,7 @@ save_interval: 50
 policy_hidden_dims: [512, 256, 128]
 critic_hidden_dims: [512, 256, 128]
 activation: elu
+torch_compile_mode: null  # rsl-rl's torch.compile of actor and critic ("default" | "max-autotune-no-cudagraphs"); null = eager
 init_noise_std: 0.5       # BeyondMimic: 1.0. On an H100, 8 batched experts at 1.0 learned to end episodes (mean
                           # length 20 -> 6 steps in 2 min: the action-rate penalty of std-1 noise outweighs tracking);
                           # at 0.5 it never fell below 19 and the eval error after ~9 min was 76 mm vs 101 mm at 5 min

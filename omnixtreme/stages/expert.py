@@ -60,6 +60,7 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         # per group); the env resets non-finite worlds itself and `guard_rollout` checks the whole rollout once
         # per iteration, before the update.
         "check_for_nan": False,
+        "torch_compile_mode": stage.get("torch_compile_mode"),
     }
 
 
