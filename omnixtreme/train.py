@@ -36,6 +36,14 @@ DATA_PARALLEL = {"expert", "teacher", "distill", "residual"}
 """Stages that run under torchrun (one process per GPU)."""
 
 
+def apply_matmul_precision(cfg: DictConfig) -> None:
+    """torch.set_float32_matmul_precision from `matmul_precision` (configs/train.yaml)."""
+    precision = str(cfg.get("matmul_precision", "highest"))
+    if precision not in ("highest", "high", "medium"):
+        raise ConfigError(f"matmul_precision: '{precision}' is not highest, high or medium")
+    torch.set_float32_matmul_precision(precision)
+
+
 def run_stage(cfg: DictConfig, run_dir: Path) -> dict:
     name = cfg.stage.name
     if name in PLANNED:
@@ -43,10 +51,7 @@ def run_stage(cfg: DictConfig, run_dir: Path) -> dict:
     if name not in STAGES:
         raise ConfigError(f"unknown stage '{name}'; available: {sorted(STAGES)}")
     validate_common(cfg)
-    precision = str(cfg.get("matmul_precision", "highest"))
-    if precision not in ("highest", "high", "medium"):
-        raise ConfigError(f"matmul_precision: '{precision}' is not highest, high or medium")
-    torch.set_float32_matmul_precision(precision)
+    apply_matmul_precision(cfg)
     if distributed.is_distributed():
         if name not in DATA_PARALLEL:
             raise ConfigError(f"stage '{name}' does not run under torchrun; data-parallel: {sorted(DATA_PARALLEL)}")

@@ -52,10 +52,11 @@ def build_runner(device: str, worlds: int, motion: str, overrides: list[str], lo
     from omnixtreme.stages.expert import _attach_progress_bar, env_config, runner_config
     from omnixtreme.stages.history import TrainingHistory
 
-    assert train.CONFIGS_DIR  # importing omnixtreme.train registers the config's resolvers (run_name)
+    # importing omnixtreme.train registers the config's resolvers (run_name)
     with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
         cfg = compose("train", overrides=["stage=expert", "stage.batched=true", f"device={device}",
                                           f"motion={motion}", f"num_envs={worlds}", *overrides])
+    train.apply_matmul_precision(cfg)  # as training does (TF32 matmuls by default)
     torch.manual_seed(int(cfg.seed))
     env = make_env("g1_tracking", env_config(cfg))
     batched = bool(cfg.stage.get("batched", False))
@@ -140,9 +141,9 @@ def update_profile(runner, device: torch.device, top: int = 12) -> dict:
     busy_us = sum(float(getattr(e, "self_device_time_total", 0.0)) for e in kernels)
     kernels.sort(key=lambda e: -float(getattr(e, "self_device_time_total", 0.0)))
     return {"wall_s": wall, "gpu_busy_share": busy_us / 1e6 / wall if wall > 0 else None,
-            "host_reads": {"aten::_local_scalar_dense": count("aten::_local_scalar_dense"),
-                           "cudaStreamSynchronize": count("cudaStreamSynchronize"),
-                           "cudaMemcpyAsync": count("cudaMemcpyAsync")},
+            # the GPU waits at each synchronize; `.item()` calls also count reads of CPU tensors (Adam's step counts)
+            "device_syncs": count("cudaStreamSynchronize"), "cuda_memcpy_async": count("cudaMemcpyAsync"),
+            "item_calls": count("aten::_local_scalar_dense"),
             "kernel_launches": int(sum(e.count for e in kernels)),
             "top_kernels_us": {e.key[:120]: float(getattr(e, "self_device_time_total", 0.0)) for e in kernels[:top]}}
 
@@ -169,6 +170,7 @@ def run(device: str, worlds: int, motion: str, overrides: list[str], iterations:
     timer.restore()
     phases = {k: v / iterations for k, v in timer.totals.items()}
     out = {"device": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+           "matmul_precision": torch.get_float32_matmul_precision(),
            "num_envs": env.num_envs, "experts": env.motion.num_clips, "samples_per_iteration": samples,
            "overrides": overrides, "build_and_warmup_s": build_s, "plain": plain,
            "phases_s_per_iteration": phases,
