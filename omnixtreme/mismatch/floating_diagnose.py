@@ -27,11 +27,14 @@ model removes 5-15 % of it on noise levels like the benchmark's); `Diagnosis.sco
 above the noise floor and the gain on the DOFs the identified effect moves (its replay differs from the
 nominal one by more than the floor).
 6. Per-joint effects: the gantry's torque-space screening on the floating one-tick torque residual
-   (`_per_joint_stage`), then a replay-based fallback (`_replay_joint_fallback`) for the joints whose window
-   replay stays above the floor without a claim: in double stance a leg joint's torque error is an internal
-   force between the legs that the one-tick map drowns in noise, while the 0.4-s replay sees it. A fallback
-   candidate's held-out residual is measured against its own twin floor (a damping or stiffness gain shrinks
-   how its replay grows start-state noise, which against the nominal floor would pass for explained residual).
+   (`_per_joint_stage`), then a replay-based fallback (`_replay_joint_fallback`) for the joints a linear screen of
+   the window replay ranks first (`_screen_scores`): in double stance a leg joint's torque error is an internal
+   force between the legs that the one-tick map drowns in noise, while the 0.4-s replay sees it. A candidate's
+   held-out residual is measured against its own twin floor (a damping or stiffness gain shrinks how its replay
+   grows start-state noise, which against the nominal floor would pass for explained residual), and its held-out
+   gain is the larger of the share above the floor it removes (`excess_gain`) and the floor-scale-free
+   `ratio_gain`: walking, the twin floor overestimates what noise leaves (the base groups' high-frequency noise
+   estimate; a few windows whose contact timing the noise tips), and clear fits on joints below it went unclaimed.
 """
 
 from __future__ import annotations
@@ -323,6 +326,29 @@ def excess_gain(after: np.ndarray, before: np.ndarray) -> float:
     return 0.0 if b <= 0 else float(1 - np.sqrt(a / b))
 
 
+GAIN_WORDS = "(above the floor, or against the lower of its own and the nominal floor)"
+
+
+def _whole_ratio_gain(rp, var, robot, claims, full, less, held, floor) -> float:
+    """`ratio_gain` of a whole-body claim on the held-out windows over all 35 DOFs, the model with it against the
+    lower of its own twin floor and the nominal one (see `ratio_gain`)."""
+    own = np.minimum(_twin_floor(rp, var, [c.make(robot) for c in claims], full), floor)
+    return ratio_gain(float(np.sum(joint_costs(_take(full, held), own))),
+                      float(np.sum(joint_costs(_take(less, held), floor))))
+
+
+def ratio_gain(after: float, before: float) -> float:
+    """Share of a DOF's held-out replay RMSE a model removes, each cost in its own model's floor units (`after`
+    against the twin floor with the model, `before` against the nominal one): 1 - sqrt(after / before). Unlike
+    `excess_gain` it needs no calibrated floor level, only the floors' ratio, so a fit whose joint sits below an
+    overestimated floor is still judged; an effect that only changes how the joint's replay grows start-state
+    noise moves residual and own floor alike and gains nothing. The callers measure `after` against the lower of
+    the two floors: a twin floor from one draw per group is itself noisy (a few windows whose contact timing the
+    noise tips carry it; an encoder offset of 5 mrad came out at 0.74 of the nominal floor, a kd_scale 1.07 at
+    1.39), and an own floor that came out high must not pass for residual removed."""
+    return 0.0 if before <= 0 else float(1 - np.sqrt(after / before))
+
+
 JOINT_EFFECTS = ("action_delay", "kp_scale", "kd_scale", "viscous_friction", "coulomb_friction", "armature",
                  "encoder_offset")
 """Per-joint library effects screened on floating-base data. Not the limits (torque_limit, torque_speed_limit,
@@ -375,10 +401,14 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
         for i, c in enumerate(claims):
             less = run(claims[:i] + claims[i + 1:])
             dbic, held_dbic, ex = _joint_claim_scores(full, less, train, held, floor, c)
-            ok = dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain
+            ok = dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic
+            if ok and ex < cfg.min_heldout_gain:  # judged against its own floor (`ratio_gain`), only where needed
+                own_floor = _twin_floor(rp, var, base_effects + build_effects(robot, claims), full)
+                ex = _joint_claim_scores(full, less, train, held, floor, c, own_floor)[2]
+            ok = ok and ex >= cfg.min_heldout_gain
             if not ok:
                 diag.notes.append(f"{names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC {dbic:.0f}, "
-                                  f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above the floor {ex:.0%})")
+                                  f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain {GAIN_WORDS} {ex:.0%})")
             keep.append(ok)
             dbics.append(dbic)
             diag.candidates.append({"joint": names[c.joint], "effect": c.effect, "delta_bic": dbic,
@@ -397,14 +427,47 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
     return [c for c, _ in kept], [b for _, b in kept]
 
 
-FALLBACK_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "viscous_friction", "action_delay")
-"""Per-joint effects the replay fallback fits on a flagged joint (the actuator effects a double stance hides from
-the one-tick torque map; encoder_offset and armature are left to the torque-space screening)."""
+FALLBACK_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "viscous_friction", "action_delay", "encoder_offset")
+"""Per-joint effects the replay fallback fits on a flagged joint (the actuator effects and the encoder offset a
+double stance hides from the one-tick torque map: its interval for a walking G1's ankle offset of 0.053 rad held 0,
+while the replay fitted 0.055 rad at a training dBIC of -10018; armature is left to the torque-space screening)."""
 FALLBACK_JOINTS = 2
-"""Flagged joints fitted by the replay fallback, largest training replay cost (floor units) first."""
-FALLBACK_FLAG = 1.5
-"""A joint is flagged for the replay fallback where its training replay cost exceeds this many floor units
-(mean square over the twin floor's) and its RMSE the floor by min_excess_rad."""
+"""Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`)."""
+
+
+SCREEN_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "action_delay", "encoder_offset")
+"""Directions of the fallback's linear screen (`_screen_scores`); viscous friction's first-order direction is
+kd_scale's (at a constant kd, -b qd = (s - 1) kd (-qd)), so it is not screened apart."""
+SCREEN_STEP = 0.02
+"""Finite-difference step of the linear screen, as a share of the parameter's admissible range."""
+
+
+def _screen_scores(rp, robot, effs, cur, train, floor, joints) -> np.ndarray:
+    """Per joint, the training windows' replay cost (sum of squares in floor units) that the best first-order step
+    of one SCREEN_EFFECTS effect on it would remove (Gauss-Newton: (J.r)^2 / J.J, one finite-difference replay
+    per joint and effect; one-sided parameters only in their admissible direction). It ranks the joints for the
+    replay fallback by what a model change on them can explain, which needs no calibrated floor: where the twin
+    floor overestimates what noise leaves (walking: a few windows whose contact timing the noise tips dominate
+    it), a mismatched stance ankle sat below it and a threshold on its cost never flagged it.
+    `cur`: the replay of the training windows with the claims so far; `effs(claims)`: the effects with more."""
+    from omnixtreme.mismatch.fit import Claim
+
+    r = (cur.res_q / floor).ravel()
+    out = np.zeros(len(joints))
+    for e in SCREEN_EFFECTS:
+        spec = LIBRARY[e].specs[0]
+        for k, j in enumerate(joints):
+            probe = make_effect(e, robot, [int(j)])
+            blo, bhi = probe.bounds()
+            lo, hi, null = float(blo[0, j]), float(bhi[0, j]), float(probe.null_params()[0, j])
+            h = SCREEN_STEP * (hi - lo)
+            res = (rp.run(effs([Claim(e, int(j), {spec.name: null + h})]), train).res_q / floor).ravel()
+            jac = (res - r) / h
+            jj, jr = float(jac @ jac), float(jac @ r)
+            if jj <= 0 or (null <= lo and -jr / jj <= 0):
+                continue
+            out[k] = max(out[k], jr * jr / jj)
+    return out
 
 
 def _fallback_grid(effect: str, lo: float, hi: float) -> np.ndarray:
@@ -416,7 +479,9 @@ def _fallback_grid(effect: str, lo: float, hi: float) -> np.ndarray:
 def _joint_claim_scores(full, less, train, held, floor, c, floor_full=None) -> tuple[float, float, float]:
     """A per-joint claim's training and held-out window-replay dBIC (with vs without it; per DOF, so the floor
     cancels) and the share of its joint's held-out residual above the floor that it removes. `floor_full`: the
-    floor of the model with the claim (its own twins), against which its residual is measured (default `floor`)."""
+    floor of the model with the claim (its own twins), against which its residual is measured (default `floor`);
+    given, the share is at least `ratio_gain` (which only an own floor makes safe against a claim that merely
+    changes how the joint grows start-state noise)."""
     floor_full = floor if floor_full is None else floor_full
     c_tr, w_tr = joint_costs(_take(full, train), floor), joint_costs(_take(less, train), floor)
     c_he, w_he = joint_costs(_take(full, held), floor), joint_costs(_take(less, held), floor)
@@ -424,20 +489,27 @@ def _joint_claim_scores(full, less, train, held, floor, c, floor_full=None) -> t
     dbic = float(nt * np.sum(np.log(c_tr / w_tr)) + c.num_params * np.log(nt))
     held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
     own = joint_costs(_take(full, held), floor_full)
-    return dbic, held_dbic, excess_gain(own[[6 + c.joint]], w_he[[6 + c.joint]])
+    j = 6 + c.joint
+    ex = excess_gain(own[[j]], w_he[[j]])
+    if floor_full is floor:
+        return dbic, held_dbic, ex
+    lower = joint_costs(_take(full, held), np.minimum(floor_full, floor))
+    return dbic, held_dbic, max(ex, ratio_gain(lower[j], w_he[j]))
 
 
 def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor, cfg, diag):
     """Replay-based per-joint fallback (double stance): in double stance a leg joint's torque error becomes an
     internal force between the legs, so the one-tick torque map drowns it in noise, while the 0.4-s window replay
-    sees it. For the joints whose training replay cost stays above the floor (FALLBACK_FLAG) with the claims so
-    far and that carry no claim, each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
+    sees it. On the FALLBACK_JOINTS joints without a claim that the linear screen ranks first (`_screen_scores`:
+    the training replay cost a first-order step of an effect on the joint removes; a threshold on the joint's cost
+    in floor units missed a walking G1's ankle kd_scale 0.36 and hip kp_scale 1.29, both below an overestimated
+    floor), each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
     replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). The candidates are ranked by their
     training replay BIC (per DOF, as every floating claim rule; a BIC of the 35 DOFs' pooled cost dilutes one
     joint's evidence ~35-fold: -1 for the seed-31 shoulder delay whose own joint's BIC was -83) and the best is
     claimed only under the floating rules: training and held-out replay BIC both need it, it removes
-    >= min_heldout_gain of its joint's held-out residual above the floor, and its 95 % interval (held-out replay
-    sandwich, clustered by window) excludes the null value.
+    >= min_heldout_gain of its joint's held-out residual (above the floor, or `ratio_gain`), and its 95 % interval
+    (held-out replay sandwich, clustered by window) excludes the null value.
 
     The held-out residual with the candidate is measured against the candidate's own twin floor (`_twin_floor`
     with the candidate in the model): on a standing robot the 0.4-s replay residual is mostly start-state noise
@@ -453,11 +525,12 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     effs = lambda cl: whole_eff + build_effects(robot, cl)  # noqa: E731
     cur = rp.run(effs(joint_claims), train)
     cur_costs = joint_costs(cur, floor)
-    cost_tr = cur_costs[6:]
-    rmse = _rmse(cur.res_q)[6:]
     claimed = {c.joint for c in joint_claims}
-    flagged = [j for j in np.argsort(-cost_tr) if cost_tr[j] > FALLBACK_FLAG
-               and rmse[j] - floor[6 + j] > cfg.min_excess_rad and j not in claimed][:FALLBACK_JOINTS]
+    free = [j for j in range(len(names)) if j not in claimed]
+    score = _screen_scores(rp, robot, lambda cl: effs(joint_claims + cl), cur, train, floor, free)
+    flagged = [free[k] for k in np.argsort(-score)[:FALLBACK_JOINTS] if score[k] > 0]
+    diag.notes.append("replay fallback: linear screen, training replay cost a first-order step removes (floor "
+                      "units): " + ", ".join(f"{names[free[k]]} {score[k]:.0f}" for k in np.argsort(-score)[:4]))
     if not flagged:
         return [], []
     n = n_eff(len(train))
@@ -516,7 +589,7 @@ def _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor
     own = f"its own floor {own_floor[6 + c.joint] / floor[6 + c.joint]:.2f} of the nominal one"
     if not (dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex >= cfg.min_heldout_gain):
         diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} not claimed (replay dBIC "
-                          f"{dbic:.0f}, held-out dBIC {held_dbic:.0f}, its joint's held-out gain above its own floor "
+                          f"{dbic:.0f}, held-out dBIC {held_dbic:.0f}, its joint's held-out gain {GAIN_WORDS} "
                           f"{ex:.0%}, {own})")
         return None
     # 95 % interval: Gauss-Newton sandwich of the held-out windows' replay residual (floor units), by window
@@ -546,7 +619,7 @@ def _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor
         return None
     top["chosen"] = True
     diag.notes.append(f"replay fallback: {names[c.joint]}: {c.effect} {c.params} claimed (replay dBIC {dbic:.0f}, "
-                      f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain above its own floor {ex:.0%}, {own})")
+                      f"held-out dBIC {held_dbic:.0f}, its joint's held-out gain {GAIN_WORDS} {ex:.0%}, {own})")
     return [c], [dbic]
 
 
@@ -615,8 +688,10 @@ def diagnose_floating(plant, rec: Recording, cfg):
         # and it removes a share of the held-out residual above the noise floor
         eligible = []
         for c in options:
-            dbic, gain, _, _, held_dbic, ex = _replay_test(rp, claims + [c], claims, robot, train, held, floor, cache,
-                                                           extra=True)
+            dbic, gain, full, less, held_dbic, ex = _replay_test(rp, claims + [c], claims, robot, train, held, floor,
+                                                                 cache, extra=True)
+            if dbic < -cfg.delta_bic and held_dbic < -cfg.delta_bic and ex < cfg.min_heldout_gain:
+                ex = max(ex, _whole_ratio_gain(rp, var, robot, claims + [c], full, less, held, floor))
             for cand in diag.candidates:
                 if cand["effect"] == c.effect and cand["params"] == c.params():
                     cand["heldout_gain"], cand["delta_bic"] = gain, dbic
@@ -625,7 +700,7 @@ def diagnose_floating(plant, rec: Recording, cfg):
                 eligible.append((dbic, c.effect, c))
             else:
                 diag.notes.append(f"{c.effect} {c.params()} not claimed (replay dBIC {dbic:.0f}, held-out dBIC "
-                                  f"{held_dbic:.0f}, held-out gain {gain:.0%}, above the floor {ex:.0%})")
+                                  f"{held_dbic:.0f}, held-out gain {gain:.0%}, {GAIN_WORDS} {ex:.0%})")
         if not eligible:
             break
         claims.append(min(eligible, key=lambda e: e[0])[2])

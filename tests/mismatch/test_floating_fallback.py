@@ -82,3 +82,33 @@ def test_damping_candidate_shrinks_its_own_floor():
     assert _twin_floor(rp, var, damped, rp.run(damped))[j] < 0.85 * floor[j]
     k = 6 + rec.joint_names.index("left_shoulder_roll_joint")
     assert _twin_floor(rp, var, delayed, rp.run(delayed))[k] == pytest.approx(floor[k], rel=0.05)
+
+
+def test_ratio_gain_needs_no_calibrated_floor():
+    """A fit whose joint sits below an overestimated floor: `excess_gain` sees nothing above the floor to remove,
+    `ratio_gain` (each model's cost against its own floor) reads the same share at any common floor scale."""
+    from omnixtreme.mismatch.floating_diagnose import excess_gain, ratio_gain
+
+    before, after = 0.8, 0.2  # floor units of a floor 1.5x too high in std
+    assert excess_gain(np.array([after]), np.array([before])) == 0.0
+    assert ratio_gain(after, before) == pytest.approx(0.5)
+    assert ratio_gain(after * 2.25, before * 2.25) == pytest.approx(0.5)  # the true floor: same share
+    assert ratio_gain(1.0, 1.0) == 0.0 and ratio_gain(1.2, 1.0) < 0.0
+
+
+def test_linear_screen_ranks_the_mismatched_joint_first():
+    """The fallback's linear screen (one finite-difference replay per joint and effect, Gauss-Newton cost a step
+    removes) puts the concealed knee first without any threshold on its cost against the floor."""
+    from omnixtreme.mismatch.fit import build_effects
+    from omnixtreme.mismatch.floating_diagnose import _screen_scores
+
+    plant = Plant()
+    joint = "left_knee_joint"
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=6.0),
+                             [make_effect("kp_scale", plant.robot, [joint], scale=0.6)], seed=22)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    joints = np.arange(len(rec.joint_names))
+    score = _screen_scores(rp, plant.robot, lambda cl: build_effects(plant.robot, cl), rp.run([], train), train,
+                           floor, joints)
+    assert rec.joint_names[int(np.argmax(score))] == joint
+    assert score.max() > 3 * np.sort(score)[-2]

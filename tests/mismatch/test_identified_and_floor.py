@@ -47,7 +47,7 @@ def test_identified_yaml_builds_the_env_actuator(plant, tmp_path):
     assert act.kp[0, knee] == pytest.approx(0.7 * robot.kp[knee])
     model = robot.compile_model()
     act.edit_model(model)
-    assert model.dof_armature[model.joint("left_elbow_joint").dofadr[0]] == pytest.approx(0.011)
+    assert model.dof_armature[model.joint(robot.joint_names[elbow]).dofadr[0]] == pytest.approx(0.011)
     other = model.joint("right_elbow_joint").dofadr[0]
     assert model.dof_armature[other] == pytest.approx(robot.armature[robot.joint_names.index("right_elbow_joint")])
     # the limit family: right knee at 2 rad/s may give at most 20 * (3 - 2) / 2 = 10 N m
