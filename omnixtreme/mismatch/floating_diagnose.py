@@ -330,23 +330,35 @@ GAIN_WORDS = "(above the floor, or against the lower of its own and the nominal 
 
 
 def _whole_ratio_gain(rp, var, robot, claims, full, less, held, floor) -> float:
-    """`ratio_gain` of a whole-body claim on the held-out windows over all 35 DOFs, the model with it against the
-    lower of its own twin floor and the nominal one (see `ratio_gain`)."""
+    """`ratio_gain` of a whole-body claim on the held-out windows, per window the 35 DOFs' costs summed, the model
+    with it against the lower of its own twin floor and the nominal one."""
     own = np.minimum(_twin_floor(rp, var, [c.make(robot) for c in claims], full), floor)
-    return ratio_gain(float(np.sum(joint_costs(_take(full, held), own))),
-                      float(np.sum(joint_costs(_take(less, held), floor))))
+    return ratio_gain(window_costs(full, held, own).sum(1), window_costs(less, held, floor).sum(1))
 
 
-def ratio_gain(after: float, before: float) -> float:
-    """Share of a DOF's held-out replay RMSE a model removes, each cost in its own model's floor units (`after`
-    against the twin floor with the model, `before` against the nominal one): 1 - sqrt(after / before). Unlike
-    `excess_gain` it needs no calibrated floor level, only the floors' ratio, so a fit whose joint sits below an
-    overestimated floor is still judged; an effect that only changes how the joint's replay grows start-state
-    noise moves residual and own floor alike and gains nothing. The callers measure `after` against the lower of
-    the two floors: a twin floor from one draw per group is itself noisy (a few windows whose contact timing the
-    noise tips carry it; an encoder offset of 5 mrad came out at 0.74 of the nominal floor, a kd_scale 1.07 at
-    1.39), and an own floor that came out high must not pass for residual removed."""
-    return 0.0 if before <= 0 else float(1 - np.sqrt(after / before))
+def window_costs(res: ReplayResult, windows, floor: np.ndarray) -> np.ndarray:
+    """(windows, 35) mean squared replay residual of each window and DOF in floor units."""
+    return np.mean(res.res_q[windows] ** 2, 1) / floor ** 2
+
+
+def ratio_gain(after: np.ndarray, before: np.ndarray) -> float:
+    """Share of the held-out replay RMSE a model removes, from per-window costs in floor units (`after` against
+    the lower of the twin floor with the model and the nominal one, `before` against the nominal one):
+    1 - sqrt(median over windows of after / before).
+
+    Unlike `excess_gain` it needs no calibrated floor level, so a fit whose joint sits below an overestimated floor
+    (walking: the base groups' high-frequency noise estimate) is still judged, and an effect that only changes how
+    the joint's replay grows start-state noise moves residual and own floor alike and gains nothing. The median
+    over windows, not the ratio of sums: walking, a few windows diverge by 10x the others (a step whose contact
+    the start state tips; in the true model as well), and they carried a sum in which the right kp_scale of an
+    ankle, better in every held-out window (median ratio 0.10), removed 4 %. The lower floor: one twin draw per
+    group is itself noisy (an encoder offset of 5 mrad gave 0.74 of the nominal floor, a kd_scale 1.07 1.39), and
+    an own floor that came out high must not pass for residual removed."""
+    before = np.asarray(before, float)
+    ok = before > 0
+    if not ok.any():
+        return 0.0
+    return float(1 - np.sqrt(np.median(np.asarray(after, float)[ok] / before[ok])))
 
 
 JOINT_EFFECTS = ("action_delay", "kp_scale", "kd_scale", "viscous_friction", "coulomb_friction", "armature",
@@ -433,6 +445,12 @@ double stance hides from the one-tick torque map: its interval for a walking G1'
 while the replay fitted 0.055 rad at a training dBIC of -10018; armature is left to the torque-space screening)."""
 FALLBACK_JOINTS = 2
 """Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`)."""
+EXCESS_MIN_COST = 1.5
+"""A per-joint claim's share removed above the floor (`excess_gain`) counts only where its joint's held-out cost
+without it is at least this many floor units (the level at which the fallback once flagged joints): just above
+the floor that share is the ratio of two small differences, and a twin floor 5 % higher with the claim turned a
+clean standing ankle's 1.13 -> 1.14 floor units into 48 % 'removed' (seed-31 standing control 3, an encoder offset
+of 3.5 mrad). Below it the claim is judged by `ratio_gain`."""
 
 
 SCREEN_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "action_delay", "encoder_offset")
@@ -490,11 +508,11 @@ def _joint_claim_scores(full, less, train, held, floor, c, floor_full=None) -> t
     held_dbic = float(nh * np.sum(np.log(c_he / w_he)) + c.num_params * np.log(nh))
     own = joint_costs(_take(full, held), floor_full)
     j = 6 + c.joint
-    ex = excess_gain(own[[j]], w_he[[j]])
+    ex = excess_gain(own[[j]], w_he[[j]]) if w_he[j] >= EXCESS_MIN_COST else 0.0
     if floor_full is floor:
         return dbic, held_dbic, ex
-    lower = joint_costs(_take(full, held), np.minimum(floor_full, floor))
-    return dbic, held_dbic, max(ex, ratio_gain(lower[j], w_he[j]))
+    after_w = window_costs(full, held, np.minimum(floor_full, floor))[:, j]
+    return dbic, held_dbic, max(ex, ratio_gain(after_w, window_costs(less, held, floor)[:, j]))
 
 
 def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor, cfg, diag):

@@ -86,14 +86,16 @@ def test_damping_candidate_shrinks_its_own_floor():
 
 def test_ratio_gain_needs_no_calibrated_floor():
     """A fit whose joint sits below an overestimated floor: `excess_gain` sees nothing above the floor to remove,
-    `ratio_gain` (each model's cost against its own floor) reads the same share at any common floor scale."""
+    `ratio_gain` (per-window costs, each model against its own floor) reads the same share at any common floor
+    scale, and one window that diverges by 10x the others does not decide it."""
     from omnixtreme.mismatch.floating_diagnose import excess_gain, ratio_gain
 
-    before, after = 0.8, 0.2  # floor units of a floor 1.5x too high in std
-    assert excess_gain(np.array([after]), np.array([before])) == 0.0
+    before = np.array([0.8, 0.6, 0.9, 0.7, 80.0])  # floor units of a floor 1.5x too high in std; one wild window
+    after = np.array([0.2, 0.15, 0.225, 0.175, 79.0])
+    assert excess_gain(np.array([after[:4].mean()]), np.array([before[:4].mean()])) == 0.0
     assert ratio_gain(after, before) == pytest.approx(0.5)
     assert ratio_gain(after * 2.25, before * 2.25) == pytest.approx(0.5)  # the true floor: same share
-    assert ratio_gain(1.0, 1.0) == 0.0 and ratio_gain(1.2, 1.0) < 0.0
+    assert ratio_gain(before, before) == 0.0 and ratio_gain(1.2 * before, before) < 0.0
 
 
 def test_linear_screen_ranks_the_mismatched_joint_first():
