@@ -2,7 +2,7 @@
 # The GPU evidence runs, one phase per device call (each < 10 min), on the lent CUDA host after
 # `bash .gpuA/stage.sh` (README "GPU usage"). Phases build on each other's outputs/ (kept on a warm machine):
 #   experts   batched PPO experts, one per clip of $CLIPS, in one process, for $MIN minutes (RESUME=1: go on
-#             from the last checkpoint of an earlier call on the same warm machine)
+#             from the last checkpoint of an earlier call on the same warm machine; EVAL=1: their eval after)
 #   distill   eval of the experts ($EXPERTS, default outputs/expert_gpu/experts) + flow DAgger, MLP DAgger and
 #             multi-motion PPO side by side ($MIN each), evals
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
@@ -58,7 +58,12 @@ experts)
   train stage=expert stage.batched=true motion=gpu_clips num_envs=${WORLDS:-8192} stage.max_iterations=100000 \
     stage.max_minutes=$MIN stage.save_interval=100 run_name=expert_gpu ${RESUME:+resume=true} $EXPERT_EXTRA 2>&1 | log 12 \
     | tee "$OUT/expert_train.txt"
-  tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra}
+  # EVAL=1: the experts' App. H eval in the same call (~2 min on an H100; tools/gpu_results.py experts reads it)
+  if [ "${EVAL:-0}" = 1 ]; then
+    evaluate checkpoint=outputs/expert_gpu/experts out=outputs/eval/experts 2>&1 | log 14 | tee -a "$OUT/expert_train.txt"
+  fi
+  tar czf "$OUT/expert_gpu.tgz" outputs/expert_gpu/{history.json,summary.json,experts,.hydra} \
+    $([ -d outputs/eval/experts ] && echo outputs/eval/experts)
   # what a later machine needs to go on (RESUME=1 with .gpuE/): the last full checkpoint + sampler state, in parts
   if [ "${RESUME_PARTS:-1}" != 0 ]; then   # RESUME_PARTS=0: a short run that nobody will resume
     tar czf /tmp/expert_resume.tgz outputs/expert_gpu/{history.json,sampler_state.pt,.hydra} \
