@@ -24,3 +24,4 @@ stage:
   obs_noise_scale: null    # null = the DR preset's (the experts' training noise); a number overrides it
   save_interval: 50
   seed_offset: 0           # added to the top-level seed for the student's init and sampling
+  mixed_precision: false   # bf16 autocast of the student's forward (rollout + gradient steps); weights stay fp32

@@ -50,8 +50,8 @@ from tqdm import tqdm
 from omnixtreme import distributed
 from omnixtreme.config import ConfigError
 from omnixtreme.envs.config import reference_lookahead_of
-from omnixtreme.stages.distill_utils import (Timer, check_lookahead, gpu_memory, gradient_steps, inference_benchmark,
-                                             resume_student)
+from omnixtreme.stages.distill_utils import (Timer, bf16_autocast, check_lookahead, gpu_memory, gradient_steps,
+                                             inference_benchmark, resume_student)
 
 
 @dataclass
@@ -98,6 +98,8 @@ class DistillConfig:
     """Checkpoint every this many iterations (and at the end)."""
     seed_offset: int = 0
     """Added to the run seed for the student's init and sampling."""
+    mixed_precision: bool = False
+    """bf16 autocast of the student's forward in rollouts and gradient steps (tensor cores; fp32 weights)."""
 
     @classmethod
     def from_stage(cls, stage: DictConfig) -> "DistillConfig":
@@ -245,7 +247,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                 action = a_teacher
                 if beta < 1.0:
                     timer.start("student")
-                    a_student = student.act(o_student)
+                    with bf16_autocast(device, s.mixed_precision):
+                        a_student = student.act(o_student).float()
                     timer.stop("student")
                     use_expert = torch.rand(n, 1, device=device, generator=mix_gen) < beta
                     action = torch.where(use_expert, a_teacher, a_student)
@@ -258,7 +261,8 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         # ---- 2. learning: gradient steps on the aggregated buffer ------------------------------------------
         student.train()
         timer.start("learn")
-        loss_sum = gradient_steps(student, optimizer, buffer, s.gradient_steps, s.batch_size, s.max_grad_norm)
+        loss_sum = gradient_steps(student, optimizer, buffer, s.gradient_steps, s.batch_size, s.max_grad_norm,
+                                  s.mixed_precision)
         timer.stop("learn")
 
         # ---- 3. logs and checkpoints (one host sync per iteration) -----------------------------------------

@@ -99,16 +99,25 @@ def check_lookahead(env, trained: dict[str, int], what: str) -> None:
                           f"++observations.reference_lookahead={next(iter(wrong.values()))}")
 
 
-def gradient_steps(student, optimizer, buffer, steps: int, batch_size: int, max_grad_norm: float) -> torch.Tensor:
+def bf16_autocast(device, enabled: bool):
+    """bfloat16 autocast of a student's forward (and the backward through it) on `device`; parameters, optimizer
+    state and the loss reduction stay float32 (autocast keeps mse_loss / reductions in float32)."""
+    return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16, enabled=enabled)
+
+
+def gradient_steps(student, optimizer, buffer, steps: int, batch_size: int, max_grad_norm: float,
+                   mixed_precision: bool = False) -> torch.Tensor:
     """`steps` supervised updates of the student on batches drawn from the aggregated DAgger buffer (its own
     loss: flow matching or MSE to the teacher's action); gradients averaged over ranks under torchrun.
-    Returns the summed loss as a device tensor (no host sync)."""
+    `mixed_precision`: the forward under bf16 autocast. Returns the summed loss as a device tensor (no host sync)."""
     from omnixtreme import distributed
 
-    loss_sum = torch.zeros((), device=next(student.parameters()).device)
+    device = next(student.parameters()).device
+    loss_sum = torch.zeros((), device=device)
     for _ in range(steps):
         o, a = buffer.sample(batch_size)
-        loss = student.loss(o, a)
+        with bf16_autocast(device, mixed_precision):
+            loss = student.loss(o, a).float()
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         distributed.average_gradients(student.parameters())

@@ -121,3 +121,27 @@ def test_policies_must_see_the_reference_frame_they_were_trained_on():
     check_lookahead(env, {"walk": 0, "jump": 0}, "experts")
     with pytest.raises(ConfigError, match=r"experts: trained with observations.reference_lookahead \[1\] \(jump\)"):
         check_lookahead(env, {"walk": 0, "jump": 1}, "experts")
+
+
+def test_bf16_gradient_steps_run_the_student_in_bf16_and_learn():
+    from omnixtreme.policies.flow import FlowConfig
+    from omnixtreme.policies.student import build_student
+    from omnixtreme.stages.distill_utils import gradient_steps
+
+    torch.manual_seed(0)
+    cfg = FlowConfig.tiny(p_dim=6, c_dim=4, history=2, action_dim=3)
+    student = build_student("flow", {k: getattr(cfg, k) for k in cfg.__dataclass_fields__})
+    buf = ReplayBuffer(512, cfg.obs_dim, 3, "cpu")
+    obs = torch.randn(512, cfg.obs_dim)
+    buf.add(obs, torch.tanh(obs[:, :3]))  # a learnable teacher
+    dtypes = []
+    hook = [m for m in student.modules() if isinstance(m, torch.nn.Linear)][-1].register_forward_hook(
+        lambda m, i, out: dtypes.append(out.dtype))
+    optimizer = torch.optim.AdamW(student.parameters(), lr=3e-3)
+    first = gradient_steps(student, optimizer, buf, 10, 128, 1.0, mixed_precision=True) / 10
+    for _ in range(8):
+        last = gradient_steps(student, optimizer, buf, 10, 128, 1.0, mixed_precision=True) / 10
+    hook.remove()
+    assert set(dtypes) == {torch.bfloat16}  # the layers ran under autocast
+    assert all(p.dtype == torch.float32 for p in student.parameters())
+    assert first.dtype == torch.float32 and torch.isfinite(last) and last < 0.7 * first
