@@ -83,3 +83,19 @@ def test_configs_that_need_the_host_keep_rsl_rl_update():
     alg = filled_algorithm(SyncFreePPO, 1e-2, optimizer="sgd")
     assert not alg.sync_free and not isinstance(alg.optimizer, torch.optim.Adam)
     assert set(alg.update()) == {"value", "surrogate", "entropy"}
+
+
+@pytest.mark.parametrize("stage_file", ["expert", "teacher", "residual"])
+def test_stages_train_with_it_unless_switched_off(stage_file):
+    from omegaconf import OmegaConf
+    from rsl_rl.utils import resolve_callable
+
+    from omnixtreme.config import PROJECT_ROOT
+    from omnixtreme.stages import expert, residual
+
+    raw = OmegaConf.load(PROJECT_ROOT / "configs" / "stage" / f"{stage_file}.yaml")
+    stage = raw.stage if "stage" in raw else raw  # residual.yaml is a global package
+    make = residual.runner_config if stage_file == "residual" else expert.runner_config
+    assert resolve_callable(make(stage)["algorithm"]["class_name"]) is SyncFreePPO
+    stage.sync_free_update = False
+    assert resolve_callable(make(stage)["algorithm"]["class_name"]) is PPO
