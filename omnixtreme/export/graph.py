@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from omnixtreme.export.torso_fk import TorsoFK
-from omnixtreme.policies.flow import FlowPolicy, euler_times
+from omnixtreme.policies.flow import FlowPolicy
 from omnixtreme.policies.residual import ResidualActor, residual_obs
 from omnixtreme.robot import RobotConfig
 from omnixtreme.utils.math import matrix_to_6d, quat_conjugate, quat_mul, quat_to_matrix
@@ -47,6 +47,10 @@ class DeployGraph(nn.Module):
         self.steps = int(steps or flow.cfg.steps)
         self.history_length = flow.cfg.history
         self.p_dim = flow.cfg.p_dim
+        # the folded first head layer as graph constants (torch's exporter does not fold products of weights)
+        with torch.no_grad():
+            for name, value in zip(("fold_w_e", "fold_m", "fold_c"), flow.folded_first_layer(self.steps)):
+                self.register_buffer(name, value.detach().clone(), persistent=False)
 
     def example_inputs(self, n: int = 1, generator: torch.Generator | None = None) -> tuple[torch.Tensor, ...]:
         """Random but plausible inputs (unit quaternions) of batch n, in INPUT_NAMES order."""
@@ -74,11 +78,8 @@ class DeployGraph(nn.Module):
         obs = torch.cat([p, c, history.reshape(history.shape[0], -1)], dim=-1)
 
         emb = self.flow.encode(obs)  # once per control step
-        a = noise
-        for t in euler_times(self.steps):  # unrolled when traced
-            tt = torch.full_like(a[:, 0], t)
-            a = a - self.flow.velocity(emb, a, tt) / self.steps
-        flow_action = a
+        a = flow_action = self.flow.denoise(emb, noise, self.steps,  # Euler steps unrolled when traced
+                                            (self.fold_w_e, self.fold_m, self.fold_c))
         if self.residual is not None:
             r_obs = residual_obs(ref_joint_pos, ref_joint_vel, ori_err, imu_gyro, q_rel, joint_vel, last_action,
                                  flow_action)

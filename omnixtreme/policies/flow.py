@@ -24,8 +24,10 @@ training mass on [0.2, 1] (uniform: 80 %) and most on t near 1, where the field 
 from the observation alone. The action given o is close to unimodal (a deterministic expert's label), so the
 near-data region t < 0.2 needs little capacity.
 
-ONNX (issue 6): `encode(obs)` runs once per control step; `velocity(embedding, a, t)` is what the unrolled
-Euler steps call; `sample(obs, noise)` takes the initial noise as an input.
+ONNX (issue 6): `encode(obs)` runs once per control step; `denoise(embedding, noise)` is the unrolled Euler
+steps (the head's first layer folded: the embedding's part once per control step, the action's through a
+29-column matrix, the time's as constants); `sample(obs, noise)` takes the initial noise as an input.
+`velocity(embedding, a, t)` is the same field at any t (training).
 """
 
 from __future__ import annotations
@@ -205,18 +207,41 @@ class FlowPolicy(nn.Module):
         return self.head(torch.cat([embedding, self.action_proj(a_t), t_emb], dim=-1))
 
     # -- inference --------------------------------------------------------------------------------------
+    def folded_first_layer(self, steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The head's first Linear split by its input blocks for the fixed Euler times:
+        W [emb | P a + p | sin(t)] + b = W_e emb + (W_a P) a + (W_a p + W_t sin(t_k) + b) =: W_e emb + M a + c_k.
+        Returns (W_e (H, E), M (H, 29), c (steps, H)); per Euler step only M a (29 inputs instead of 3072) is
+        left, and in an exported graph M and c are constants (folded at export)."""
+        first, e = self.head[0], self.cfg.embed_dim
+        w_e, w_a, w_t = first.weight[:, :e], first.weight[:, e:2 * e], first.weight[:, 2 * e:]
+        times = torch.tensor(euler_times(steps), device=first.weight.device, dtype=first.weight.dtype)
+        c = sinusoidal_embedding(times, e).to(w_t.dtype) @ w_t.T + (w_a @ self.action_proj.bias + first.bias)
+        return w_e, w_a @ self.action_proj.weight, c
+
+    def denoise(self, embedding: torch.Tensor, noise: torch.Tensor, steps: int | None = None,
+                folded: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """`steps` Euler steps a <- a - v / steps from a = noise at t = 1, 1 - 1/steps, ..., 1/steps, with the
+        head's first layer folded (`folded_first_layer`, or `folded` precomputed by a frozen graph: the same
+        field as `velocity`, ~40 % fewer weight reads per control step). A Python loop of constant length:
+        unrolled when traced (ONNX)."""
+        steps = int(steps or self.cfg.steps)
+        w_e, m, c = self.folded_first_layer(steps) if folded is None else folded
+        base = embedding @ w_e.T  # (N, H): the observation's part of every Euler step
+        rest = self.head[1:]
+        a = noise
+        for k in range(steps):
+            # F.linear (weight m, not m.T): onnxruntime's int8 quantizer names a transposed shared weight once per
+            # use and rejects its own graph when the 5 Euler steps share one
+            a = a - rest(nn.functional.linear(a, m) + (base + c[k])) / steps
+        return a
+
     def sample(self, obs: torch.Tensor, noise: torch.Tensor | None = None, steps: int | None = None,
                generator: torch.Generator | None = None) -> torch.Tensor:
-        """Actions (N, 29): a_1 = noise (~ N(0, I) if None), then `steps` Euler steps a <- a - v / steps at
-        t = 1, 1 - 1/steps, ..., 1/steps. A Python loop of constant length: unrolled when traced (ONNX)."""
-        steps = int(steps or self.cfg.steps)
+        """Actions (N, 29): a_1 = noise (~ N(0, I) if None), then the Euler steps of `denoise`."""
         emb = self.encode(obs)
         a = noise if noise is not None else torch.randn(obs.shape[0], self.cfg.action_dim, device=obs.device,
                                                         generator=generator)
-        for t in euler_times(steps):
-            tt = torch.full((obs.shape[0],), t, device=obs.device, dtype=a.dtype)
-            a = a - self.velocity(emb, a, tt) / steps
-        return a
+        return self.denoise(emb, a, steps)
 
     def act(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """The action the policy executes (rollouts, eval): `sample` with fresh noise."""

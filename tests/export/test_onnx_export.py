@@ -138,3 +138,23 @@ def test_metadata_and_cli(robot, tmp_path, capsys):
     assert np.abs(o["q_target"] - law).max() < 1e-5
     assert export_main([f"checkpoint={tmp_path / 'nothing'}", f"out={out}"]) == 2
     json.dumps(m)
+
+
+def test_euler_steps_read_no_full_width_head_layer(robot, tmp_path):
+    """The exported Euler steps use the folded first layer: no op computes on constants alone at run time
+    (the fold's products were folded at export), and the only matrix with the head's 3 x embed input width is
+    none (the embedding's block is read once per control step, the action's block is a 29-column constant)."""
+    import onnx
+
+    cfg = FlowConfig.tiny()
+    path = export_onnx(DeployGraph(random_flow(cfg), robot), tmp_path / "tiny.onnx",
+                       graph_metadata(DeployGraph(random_flow(cfg), robot), robot))
+    model = onnx.load(str(path))
+    constant = {i.name for i in model.graph.initializer}
+    constant |= {o for n in model.graph.node if n.op_type == "Constant" for o in n.output}
+    on_constants = [n.op_type for n in model.graph.node if n.op_type in ("MatMul", "Gemm", "Add", "Mul", "Sin", "Cos")
+                    and all(i in constant for i in n.input if i)]
+    assert not on_constants
+    widths = {tuple(i.dims) for i in model.graph.initializer if len(i.dims) == 2}
+    assert not any(3 * cfg.embed_dim in dims for dims in widths)
+    assert (cfg.head_dims[0], cfg.action_dim) in widths or (cfg.action_dim, cfg.head_dims[0]) in widths

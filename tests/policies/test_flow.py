@@ -53,32 +53,39 @@ def test_sample_is_deterministic_given_the_noise():
 
 
 def test_euler_integration_is_five_steps_at_the_stated_times():
+    """`sample` (the head's first layer folded) is the hand-written integration a <- a - v(a, t) / 5 of the
+    velocity field at t = 1, 0.8, ..., 0.2, with the encoder run once."""
     m = tiny()
     assert euler_times(5) == pytest.approx([1.0, 0.8, 0.6, 0.4, 0.2])
     obs, noise = torch.randn(3, 1504), torch.randn(3, 29)
-    calls, encodes = [], []
-    real_velocity, real_encode = m.velocity, m.encode
-
-    def spy_velocity(emb, a, t):
-        calls.append((t.clone(), a.clone()))
-        return real_velocity(emb, a, t)
+    encodes, real_encode = [], m.encode
 
     def spy_encode(o):
         encodes.append(o)
         return real_encode(o)
 
-    m.velocity, m.encode = spy_velocity, spy_encode
+    m.encode = spy_encode
     out = m.sample(obs, noise)
     assert len(encodes) == 1  # the encoder runs once per control step, not once per Euler step
-    assert len(calls) == 5
-    for (t, _), expected in zip(calls, [1.0, 0.8, 0.6, 0.4, 0.2]):
-        torch.testing.assert_close(t, torch.full((3,), expected))
-    torch.testing.assert_close(calls[0][1], noise)  # a_1 is the given noise
-    # replay the integration by hand: a <- a - v / 5
-    emb, a = real_encode(obs), noise
-    for k in range(5):
-        a = a - real_velocity(emb, a, torch.full((3,), 1.0 - k / 5)) / 5
-    torch.testing.assert_close(out, a)
+    emb, a, path = real_encode(obs), noise, []
+    for t in [1.0, 0.8, 0.6, 0.4, 0.2]:
+        a = a - m.velocity(emb, a, torch.full((3,), t)) / 5
+        path.append(a)
+    torch.testing.assert_close(out, a, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(m.denoise(emb, noise, steps=1), noise - m.velocity(emb, noise, torch.ones(3)),
+                               rtol=1e-5, atol=1e-6)  # one step: the field at t = 1 alone
+    assert not torch.allclose(path[0], path[-1])
+
+
+def test_folded_head_is_the_default_size_field():
+    """At the default size (3072 -> 2048 head) the folded integration matches the unfolded one in float64."""
+    torch.manual_seed(0)
+    m = FlowPolicy().double()
+    obs, noise = torch.randn(2, 1504, dtype=torch.float64), torch.randn(2, 29, dtype=torch.float64)
+    emb, a = m.encode(obs), noise
+    for t in euler_times(5):
+        a = a - m.velocity(emb, a, torch.full((2,), t, dtype=torch.float64)) / 5
+    torch.testing.assert_close(m.denoise(emb, noise), a, rtol=1e-10, atol=1e-12)
 
 
 def test_loss_is_the_flow_matching_objective():
