@@ -50,7 +50,7 @@ class DeployGraph(nn.Module):
         # the folded first head layer as graph constants (torch's exporter does not fold products of weights)
         with torch.no_grad():
             for name, value in zip(("fold_w_e", "fold_m", "fold_c"), flow.folded_first_layer(self.steps)):
-                self.register_buffer(name, value.detach().clone(), persistent=False)
+                self.register_buffer(name, value.detach().clone())  # persistent: exported as shared initializers
 
     def example_inputs(self, n: int = 1, generator: torch.Generator | None = None) -> tuple[torch.Tensor, ...]:
         """Random but plausible inputs (unit quaternions) of batch n, in INPUT_NAMES order."""

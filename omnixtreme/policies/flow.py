@@ -226,7 +226,7 @@ class FlowPolicy(nn.Module):
         unrolled when traced (ONNX)."""
         steps = int(steps or self.cfg.steps)
         w_e, m, c = self.folded_first_layer(steps) if folded is None else folded
-        base = embedding @ w_e.T  # (N, H): the observation's part of every Euler step
+        base = nn.functional.linear(embedding, w_e)  # (N, H): the observation's part of every Euler step
         rest = self.head[1:]
         a = noise
         for k in range(steps):
