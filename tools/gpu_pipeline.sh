@@ -7,8 +7,8 @@
 #             multi-motion PPO side by side ($MIN each), evals
 #   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
-#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and with
-#             sim.sensors=true / sim.jacobian=dense), then
+#   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and on
+#             with the expert stage's observation groups policy + critic only; BENCH_VARIANTS), then
 #             tools/env_profile.py (GPU time of one env step by phase and kernel)
 #   ppo_profile  tools/ppo_profile.py on the batched experts of $CLIPS: one PPO iteration's wall-clock by phase
 #   teacher   ExBody2 teacher (privileged PPO, reward=exbody2, motor-strength DR) on $CLIPS for $MIN minutes, and
@@ -178,11 +178,15 @@ bench)
   # BENCH_VARIANTS / TESTS=0 / PROFILE=0: a shorter call when device time is short
   [ "${TESTS:-1}" = 0 ] || PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
     tests/envs/test_graphed_step.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
-  # compile off / on, and the physics switches beside the defaults (sensors off, auto = sparse Jacobian) in the
-  # same call; most wanted first (a call cut by its time limit still returns what is in $OUT)
-  for v in ${BENCH_VARIANTS:-compile=false sim.sensors=true compile=true sim.jacobian=dense}; do
+  # compile off / on and the expert stage's observation groups, in one call; most wanted first (a call cut by its
+  # time limit still returns what is in $OUT). ';'-separated override sets. +observations.groups=[policy,critic]: the env as the expert stage (and mjlab's
+  # tracking task) runs it, without the distillation student's 1504-D history group the default env also computes
+  IFS=';' read -ra variants <<< "${BENCH_VARIANTS:-compile=false;compile=true;compile=true +observations.groups=[policy,critic]}"
+  for v in "${variants[@]}"; do
+    read -ra overrides <<< "$v"
+    name=$(echo "$v" | tr -d '+[]' | tr '=, ' '___' | sed 's/observations.groups/groups/; s/sim\.//g')
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
-      motion=shared_motions $v out="$OUT/bench_$(echo "${v#sim.}" | tr = _).json" 2>&1 | log 4
+      motion=shared_motions "${overrides[@]}" out="$OUT/bench_$name.json" 2>&1 | log 4
   done
   # where the step's GPU time goes (eager step, phases and kernels): what to cut next
   [ "${PROFILE:-1}" = 0 ] || python3 tools/env_profile.py --device cuda --worlds ${WORLDS:-8192} --motion shared_motions \
