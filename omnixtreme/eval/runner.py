@@ -81,6 +81,8 @@ def _rollout(env, policy, clip_ids, frame_ids, steps: int, extra=None) -> Metric
     n, dt = env.num_envs, env.dt
     acc = MetricAccumulator(n, env.device)
     obs, _ = env.reset_to(clip_ids, frame_ids)
+    if hasattr(policy, "assign"):  # one policy per clip (ExpertFolderPolicy): route every world to its clip's
+        policy.assign(clip_ids)
     policy.reset(torch.ones(n, dtype=torch.bool, device=env.device))
     prev_ref = prev_robot = None
     with torch.no_grad():
@@ -199,29 +201,88 @@ def evaluate(policy, motion_path: str | Path, settings: EvalSettings | None = No
 
 def own_motion(policy) -> str | list[str]:
     """The clip(s) a policy was trained on, from its train config (experts: one clip; students: a list)."""
-    motion = (policy.train_config or {}).get("motion")
+    return trained_motion(policy.train_config, getattr(policy, "checkpoint", policy))
+
+
+def trained_motion(train_config: dict | None, name) -> str | list[str]:
+    """The `motion` of a train config, checked to exist here (`name`: the checkpoint, for the error)."""
+    motion = (train_config or {}).get("motion")
     if not motion:
-        raise ValueError(f"{getattr(policy, 'checkpoint', policy)}: its train config names no motion; give motion=")
+        raise ValueError(f"{name}: its train config names no motion; give motion=")
     missing = [m for m in ([motion] if isinstance(motion, str) else motion)
                if not Path(m).exists() and not str(m).startswith("data/motions/synthetic")]
     if missing:  # e.g. committed experts trained on the GPU host's copy of the clips
         from omnixtreme.config import ConfigError
 
-        raise ConfigError(f"{getattr(policy, 'checkpoint', policy)}: it was trained on {missing[0]!r}, which is not "
+        raise ConfigError(f"{name}: it was trained on {missing[0]!r}, which is not "
                          f"here; give motion=<that clip's file or its folder> (e.g. ../shared/motions/"
                          f"{Path(missing[0]).name})")
     return motion
 
 
-def evaluate_experts(folder: str | Path, settings: EvalSettings | None = None, progress: bool = False) -> dict:
+ENV_KEYS_OF_A_CLIP = ("motion", "seed", "run_name", "resume")
+"""Train-config keys that may differ between experts evaluated in one env (everything else builds the env)."""
+
+
+class ExpertFolderPolicy:
+    """A folder of exported experts as ONE policy over an env of all their clips (clip e = expert e): every
+    world runs the expert of the clip `assign` pinned it to, all experts in one batched call (BatchedTeachers),
+    so the folder is evaluated in one env instead of one env (and one pass over the steps) per expert."""
+
+    def __init__(self, teachers, train_config: dict, checkpoint: str):
+        self.teachers, self.train_config, self.checkpoint = teachers, train_config, checkpoint
+        self.obs_groups = tuple(teachers.obs_groups)
+        self._plan = None
+
+    @classmethod
+    def from_folder(cls, folder: str | Path, device: str = "cpu") -> "ExpertFolderPolicy | None":
+        """None when the experts cannot share one env (their train configs differ beyond the clip)."""
+        from omnixtreme.policies.teachers import BatchedTeachers
+
+        teachers = BatchedTeachers.from_folder(folder, device)
+        configs = [{k: v for k, v in (m.get("train_config") or {}).items() if k not in ENV_KEYS_OF_A_CLIP}
+                   for m in teachers.metas]
+        if any(c != configs[0] for c in configs[1:]) or not configs[0]:
+            return None
+        first = dict(teachers.metas[0]["train_config"])
+        own = [trained_motion(m.get("train_config"), f) for m, f in zip(teachers.metas, teachers.files)]
+        return cls(teachers, {**first, "motion": own}, str(folder))
+
+    @property
+    def motion_paths(self) -> list[str]:
+        return list(self.train_config["motion"])
+
+    def assign(self, clip_ids: torch.Tensor) -> None:
+        self._plan = self.teachers.plan(clip_ids)
+
+    def __call__(self, obs) -> torch.Tensor:
+        if self._plan is None:
+            raise RuntimeError("ExpertFolderPolicy: assign(clip_ids) before the first step")
+        return self.teachers(torch.cat([obs[g] for g in self.obs_groups], dim=-1), plan=self._plan)
+
+    def reset(self, dones: torch.Tensor) -> None:
+        pass  # stateless MLP experts
+
+
+def evaluate_experts(folder: str | Path, settings: EvalSettings | None = None, progress: bool = False,
+                     together: bool = True) -> dict:
     """Every exported expert (`*.safetensors`) of `folder` on its own clip, merged into one report (rows per
-    clip, aggregate over all): the evaluation of a batched expert run's `experts/` folder."""
+    clip, aggregate over all): the evaluation of a batched expert run's `experts/` folder. Experts that share
+    their train config (a batched run's) are rolled out together in one env (ExpertFolderPolicy); otherwise
+    one after the other (also with `together=False`)."""
     from omnixtreme.policies import ExportedExpertPolicy
 
     settings = settings or EvalSettings()
     paths = sorted(Path(folder).glob("*.safetensors"))
     if not paths:
         raise ValueError(f"{folder}: holds no exported experts (*.safetensors)")
+    batched = ExpertFolderPolicy.from_folder(folder, settings.device) if together else None
+    if batched is not None:
+        if progress:
+            print(f"eval: {len(paths)} experts together, each on its own clip", flush=True)
+        result = evaluate(batched, batched.motion_paths, settings, progress=progress)
+        return {**result, "policy": "ExportedExpertPolicy (one per clip, batched)", "checkpoint": str(folder),
+                "motion": "each expert's own clip", "experts": [str(p) for p in paths]}
     results = []
     for path in paths:
         policy = ExportedExpertPolicy.from_checkpoint(path, settings.device)

@@ -104,3 +104,26 @@ def test_bad_inputs_get_one_clear_error(expert_run, tmp_path):
     assert r.returncode == 2 and "num_rollouts: must be a positive integer" in r.stderr, r.stderr[-2000:]
     for name in ("a", "b", "c"):
         assert not (tmp_path / name / "eval.json").exists()
+
+
+def test_a_folder_of_experts_is_rolled_out_in_one_env_as_one_by_one():
+    """Experts sharing a train config run together (one env, worlds routed to their clip's expert); without
+    noise and DR the rollouts are those of evaluating each expert alone on its clip."""
+    sys.path.insert(0, str(ROOT / "tests" / "stages"))
+    import tempfile
+
+    from experts_factory import make_experts
+
+    from omnixtreme.eval.runner import EvalSettings, ExpertFolderPolicy, evaluate_experts
+
+    folder = Path(tempfile.mkdtemp()) / "experts"
+    make_experts(folder, clips=("squat", "wave", "step"))
+    settings = EvalSettings(num_rollouts=2, window_s=1.5, dr="none", obs_noise=False)
+    assert ExpertFolderPolicy.from_folder(folder) is not None
+    together = evaluate_experts(folder, settings)
+    alone = evaluate_experts(folder, settings, together=False)
+    assert together["settings"]["num_worlds"] == 3 * alone["settings"]["num_worlds"]  # every clip's windows at once
+    assert [r["clip"] for r in together["clips"]] == [r["clip"] for r in alone["clips"]] == ["squat", "step", "wave"]
+    for a, b in zip(together["clips"], alone["clips"]):
+        assert a["rollouts"] == b["rollouts"] and a["success"] == b["success"]
+        assert a["mpjpe_mm"] == pytest.approx(b["mpjpe_mm"], rel=1e-3, abs=0.05)
