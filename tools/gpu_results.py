@@ -84,6 +84,7 @@ def experts(root: Path, device: str, eval_json: Path | None = None, notes: str =
                      "history_merged_from": history.get("merged_from"),
                      "stopped_by_time_budget": summary.get("stopped_by_time_budget"),
                      "ppo_env_steps_per_s_median": summary["ppo_env_steps_per_s"],
+                     "wall_env_steps_per_s_median": summary.get("wall_env_steps_per_s"),
                      "collect_env_steps_per_s_median": statistics.median(
                          [r["collect_env_steps_per_s"] for r in iters[1:] if "collect_env_steps_per_s" in r]
                          or [r["collect_env_steps_per_s"] for r in iters if "collect_env_steps_per_s" in r]),
@@ -100,7 +101,9 @@ def experts(root: Path, device: str, eval_json: Path | None = None, notes: str =
           f"Training: {len(rows)} experts in one process, {summary['iterations']} PPO iterations in "
           f"{wall:.0f} s wall-clock; PPO throughput (collect + update) median "
           f"{summary['ppo_env_steps_per_s']:,.0f} env steps/s, collection alone "
-          f"{result['training']['collect_env_steps_per_s_median']:,.0f}.", "",
+          f"{result['training']['collect_env_steps_per_s_median']:,.0f}"
+          + (f", wall-clock iteration to iteration (logging and checkpoints included) "
+             f"{summary['wall_env_steps_per_s']:,.0f}" if summary.get("wall_env_steps_per_s") else "") + ".", "",
           f"Eval: {_settings_line(ev)}; success = episode ends by time-out.", "",
           "| clip | MPJPE [mm] | Δvel [mm/frame] | Δacc [mm/frame²] | success [%] | time to 50 mm [s] | "
           "time to 40 mm [s] |", "|---|---:|---:|---:|---:|---:|---:|"]
