@@ -180,6 +180,37 @@ def guard_rollout(runner) -> None:
     runner.alg.compute_returns = checked
 
 
+def replay_env_steps(logger, steps: list[tuple], process_env_step) -> None:
+    """rsl-rl's `Logger.process_env_step` over a whole rollout's steps at once (same buffers, same episode order,
+    one host read instead of one per step); `process_env_step` (the logger's own) for what this does not cover
+    (intrinsic rewards)."""
+    if logger.writer is None or not steps:
+        return  # rsl-rl's logger records nothing without a writer
+    if any(len(step) > 3 and step[3] is not None for step in steps):
+        for step in steps:
+            process_env_step(*step)
+        return
+    for _, _, extras, *_ in steps:
+        if "episode" in extras:
+            logger.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            logger.ep_extras.append(extras["log"])
+    cur, length = logger.cur_reward_sum, logger.cur_episode_length
+    ended = torch.stack([step[1] for step in steps]) > 0  # (T, N)
+    sums, lengths = [], []
+    for step, done in zip(steps, ended):
+        cur += step[0]
+        length += 1
+        sums.append(cur.clone())
+        lengths.append(length.clone())
+        cur.masked_fill_(done, 0)
+        length.masked_fill_(done, 0)
+    # row-major (step, world) order = rsl-rl's per-step extends of nonzero() world ids
+    out = torch.stack([torch.stack(sums)[ended], torch.stack(lengths)[ended]]).cpu()
+    logger.rewbuffer.extend(out[0].tolist())
+    logger.lenbuffer.extend(out[1].tolist())
+
+
 def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str = "expert",
                          max_minutes: float | None = None, run_dir: Path | None = None) -> tqdm:
     """Replace rsl-rl's per-iteration console block with one tqdm line (tensorboard logging is unchanged)
@@ -195,15 +226,15 @@ def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str
         history.record_step(runner.env.clip_ids, extras["body_pos_error"])
         # rsl-rl's logger reads finished episodes back to the host every step (nonzero, .cpu()): each read waits
         # for the step's GPU work and leaves the GPU idle while Python prepares the next step. The same calls,
-        # in the same order on the same (cloned) tensors, run once per iteration instead, in `log`.
+        # in the same order on the same (cloned) tensors, run once per iteration instead, in `log`
+        # (`replay_env_steps`: all steps at once, one host read).
         pending.append((rewards, dones, extras, *args))
         if len(pending) == runner.cfg["num_steps_per_env"] and rewards.is_cuda:
             torch.cuda.synchronize(rewards.device)  # rsl-rl's collect-time clock stops next: let it see the GPU work
 
     def log(**kwargs):
         with torch.inference_mode():  # as rsl-rl's rollout, where these calls came from
-            for step in pending:
-                original_step(*step)
+            replay_env_steps(runner.logger, pending, original_step)
         pending.clear()
         with contextlib.redirect_stdout(io.StringIO()):
             original_log(**kwargs)

@@ -1,4 +1,4 @@
-"""The expert stage's rollout hooks: rsl-rl's logger calls deferred to once per iteration (same calls, same order),
+"""The expert stage's rollout hooks: rsl-rl's logger bookkeeping deferred to once per iteration (same buffers),
 the whole-rollout NaN guard, and the runner config without rsl-rl's per-step NaN check."""
 
 from types import SimpleNamespace
@@ -14,8 +14,9 @@ from omnixtreme.stages.history import TrainingHistory
 
 class FakeLogger:
     def __init__(self):
-        self.calls, self.logged, self.writer = [], [], None
+        self.calls, self.logged, self.writer, self.ep_extras = [], [], object(), []
         self.rewbuffer, self.lenbuffer = [], []
+        self.cur_reward_sum, self.cur_episode_length = torch.zeros(2), torch.zeros(2)
 
     def process_env_step(self, rewards, dones, extras, *args):
         self.calls.append((rewards, dones))
@@ -42,11 +43,14 @@ def test_logger_steps_are_replayed_in_order_at_log_time():
     steps = [(torch.full((2,), float(k)), torch.tensor([k == 1, False])) for k in range(3)]
     for r, d in steps:
         runner.logger.process_env_step(r, d, {"body_pos_error": torch.ones(2), "log": {}})
-    assert logger.calls == []  # nothing read back during the rollout
+    assert logger.calls == [] and logger.rewbuffer == []  # nothing read back during the rollout
     runner.logger.log(it=0, collect_time=1.0, learn_time=1.0)
-    assert [c[0][0].item() for c in logger.calls] == [0.0, 1.0, 2.0] and logger.logged == [(0, 3)]
+    # world 0's episode ended at step 1 (rewards 0 + 1, 2 steps); world 1's runs on (0 + 1 + 2, 3 steps)
+    assert logger.rewbuffer == [1.0] and logger.lenbuffer == [2.0] and logger.logged == [(0, 0)]
+    assert logger.cur_reward_sum.tolist() == [2.0, 3.0] and logger.cur_episode_length.tolist() == [1.0, 3.0]
+    assert len(logger.ep_extras) == 3
     runner.logger.log(it=1, collect_time=1.0, learn_time=1.0)  # nothing pending: no replay twice
-    assert len(logger.calls) == 3
+    assert logger.rewbuffer == [1.0] and len(logger.ep_extras) == 3
     bar.close()
 
 

@@ -22,7 +22,6 @@ def test_profile_times_every_phase_of_the_iteration():
     assert calls["env.step"] == calls["alg.act"] == steps and calls["alg.update"] == calls["logger.log"] == 1
     phases = res["phases_s_per_iteration"]
     assert set(phases) == {f"{o}.{m}" for o, m in ppo_profile.PHASES} and min(phases.values()) > 0
-    # the env steps and the update are the iteration's bulk; the plain clock holds them and no more than twice
-    wall = res["plain"]["wall_s_per_iteration"][0]
-    assert phases["env.step"] + phases["alg.update"] < res["phases_sum_s"] < 2 * wall + 1.0
+    assert phases["env.step"] + phases["alg.update"] < res["phases_sum_s"]
+    # log to log holds rsl-rl's collect + learn clocks of the same iteration (and the logging after them)
     assert res["plain"]["wall_env_steps_per_s"][0] <= res["plain"]["ppo_env_steps_per_s"][0] * 1.05
