@@ -113,6 +113,8 @@ class DistillConfig:
             raise ConfigError(f"stage.student: '{cfg.student}' is not 'flow' or 'mlp'")
         if cfg.size not in ("default", "tiny"):
             raise ConfigError(f"stage.size: '{cfg.size}' is not 'default' or 'tiny'")
+        if not isinstance(cfg.mixed_precision, bool):
+            raise ConfigError(f"stage.mixed_precision: must be true or false, got {cfg.mixed_precision!r}")
         if cfg.buffer_dtype not in ("float32", "float16", "bfloat16"):
             raise ConfigError(f"stage.buffer_dtype: '{cfg.buffer_dtype}' is not float32, float16 or bfloat16")
         if cfg.max_minutes is not None and not float(cfg.max_minutes) > 0:

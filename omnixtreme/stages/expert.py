@@ -25,10 +25,18 @@ from omnixtreme.policies.base import numbered_checkpoints
 from omnixtreme.stages.history import TrainingHistory
 
 
+COMPILE_MODES = (None, "default", "max-autotune-no-cudagraphs")
+"""torch.compile modes rsl-rl accepts for its models (None = eager)."""
+
+
 def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
     """rsl-rl train_cfg from configs/stage/expert.yaml; `num_experts` > 1: batched experts (one per clip)."""
     ppo = OmegaConf.to_container(stage.ppo, resolve=True)
     batched = bool(stage.get("batched", False))
+    compile_mode = stage.get("torch_compile_mode")
+    if compile_mode not in COMPILE_MODES:
+        raise ConfigError(f"stage.torch_compile_mode: '{compile_mode}' is not one of {COMPILE_MODES} (rsl-rl runs "
+                          "actor and critic in several patterns per iteration, which CUDA-graph modes break)")
 
     def mlp(hidden, stochastic: bool) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(hidden), "activation": stage.activation,
@@ -61,7 +69,7 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         # per group); the env resets non-finite worlds itself and `guard_rollout` checks the whole rollout once
         # per iteration, before the update.
         "check_for_nan": False,
-        "torch_compile_mode": stage.get("torch_compile_mode"),
+        "torch_compile_mode": compile_mode,
     }
 
 

@@ -99,3 +99,17 @@ def test_stages_train_with_it_unless_switched_off(stage_file):
     assert resolve_callable(make(stage)["algorithm"]["class_name"]) is SyncFreePPO
     stage.sync_free_update = False
     assert resolve_callable(make(stage)["algorithm"]["class_name"]) is PPO
+
+
+def test_compile_modes_that_break_rsl_rl_are_a_config_error():
+    from omegaconf import OmegaConf
+
+    from omnixtreme.config import PROJECT_ROOT, ConfigError
+    from omnixtreme.stages import expert
+
+    stage = OmegaConf.load(PROJECT_ROOT / "configs" / "stage" / "expert.yaml")
+    stage.torch_compile_mode = "reduce-overhead"
+    with pytest.raises(ConfigError, match="stage.torch_compile_mode: 'reduce-overhead'"):
+        expert.runner_config(stage)
+    stage.torch_compile_mode = "default"
+    assert expert.runner_config(stage)["torch_compile_mode"] == "default"

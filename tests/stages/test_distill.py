@@ -85,6 +85,7 @@ def test_bad_distill_configs_get_one_clear_error(experts, tmp_path):
         ([f"experts={tmp_path / 'empty'}"], "holds no exported experts"),
         ([f"experts={experts}", "num_envs=1"], "2 experts need at least as many worlds"),
         ([f"experts={experts}", "stage.student=gpt"], "stage.student: 'gpt'"),
+        ([f"experts={experts}", "stage.mixed_precision=bf16"], "stage.mixed_precision: must be true or false"),
     ]:
         result = distill(*args, f"output_root={tmp_path}/runs")
         assert result.returncode == 2, (args, result.stderr[-2000:])
