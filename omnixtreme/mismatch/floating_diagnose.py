@@ -442,9 +442,14 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
 FALLBACK_EFFECTS = ("kp_scale", "kd_scale", "coulomb_friction", "viscous_friction", "action_delay", "encoder_offset")
 """Per-joint effects the replay fallback fits on a flagged joint (the actuator effects and the encoder offset a
 double stance hides from the one-tick torque map: its interval for a walking G1's ankle offset of 0.053 rad held 0,
-while the replay fitted 0.055 rad at a training dBIC of -10018; armature is left to the torque-space screening)."""
+while the replay fitted 0.055 rad at a training dBIC of -10018; armature is left to the torque-space screening).
+The price of the offset: on a standing leg a small offset mimics a static torque error, and it won the hip of a
+standing G1 with viscous friction b 2.7 (offset -1.1 mrad; a miss before as well, unclaimed)."""
 FALLBACK_JOINTS = 2
-"""Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`)."""
+"""Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`). It ranks by the cost
+a first-order step removes, in floor units, which favours stance-leg joints whose start-estimate error a step can
+partly absorb: a standing G1's shoulder with a 12-ms delay (5 floor units, the old cost threshold's first pick)
+ranked 4th and went unnamed."""
 EXCESS_MIN_COST = 1.5
 """A per-joint claim's share removed above the floor (`excess_gain`) counts only where its joint's held-out cost
 without it is at least this many floor units (the level at which the fallback once flagged joints): just above
