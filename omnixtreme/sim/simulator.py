@@ -251,7 +251,7 @@ class Simulator:
         return ok
 
     def _make_views(self) -> None:
-        d, nj = self.wp_data, self.num_joints
+        d = self.wp_data
         t = wp.to_torch
         self.qpos = t(d.qpos)  # (N, nq)
         self.qvel = t(d.qvel)  # (N, nv)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from omnixtreme.envs.rewards_exbody2 import quat_to_euler_xyz, wrap_angle
