@@ -81,7 +81,7 @@ def _rollout(env, policy, clip_ids, frame_ids, steps: int, extra=None) -> Metric
     n, dt = env.num_envs, env.dt
     acc = MetricAccumulator(n, env.device)
     obs, _ = env.reset_to(clip_ids, frame_ids)
-    if hasattr(policy, "assign"):  # one policy per clip (ExpertFolderPolicy): route every world to its clip's
+    if hasattr(policy, "assign"):  # one expert per clip (ExpertFolderPolicy): every world to its clip's expert
         policy.assign(clip_ids)
     policy.reset(torch.ones(n, dtype=torch.bool, device=env.device))
     prev_ref = prev_robot = None
