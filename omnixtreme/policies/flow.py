@@ -185,6 +185,7 @@ class FlowPolicy(nn.Module):
         self.action_proj = nn.Linear(cfg.action_dim, cfg.embed_dim)
         self.head = mlp([3 * cfg.embed_dim, *cfg.head_dims, cfg.action_dim])
         self._beta = None
+        self._fold_cache = None  # (weights' identity and versions, folded first layer): see `_folded`
 
     # -- parts ------------------------------------------------------------------------------------------
     def tokens(self, obs: torch.Tensor) -> torch.Tensor:
@@ -218,6 +219,17 @@ class FlowPolicy(nn.Module):
         c = sinusoidal_embedding(times, e).to(w_t.dtype) @ w_t.T + (w_a @ self.action_proj.bias + first.bias)
         return w_e, w_a @ self.action_proj.weight, c
 
+    def _folded(self, steps: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """`folded_first_layer`, kept while the weights stay as they are (rollouts and eval call `sample` every
+        control step with the same weights; the fold is a 2048 x 1024 x 29 product). Not kept under autograd."""
+        if torch.is_grad_enabled():
+            return self.folded_first_layer(steps)
+        tensors = (self.head[0].weight, self.head[0].bias, self.action_proj.weight, self.action_proj.bias)
+        key = (steps, *((t.data_ptr(), t._version, t.dtype, t.device) for t in tensors))
+        if self._fold_cache is None or self._fold_cache[0] != key:
+            self._fold_cache = (key, self.folded_first_layer(steps))
+        return self._fold_cache[1]
+
     def denoise(self, embedding: torch.Tensor, noise: torch.Tensor, steps: int | None = None,
                 folded: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """`steps` Euler steps a <- a - v / steps from a = noise at t = 1, 1 - 1/steps, ..., 1/steps, with the
@@ -225,7 +237,7 @@ class FlowPolicy(nn.Module):
         field as `velocity`, ~40 % fewer weight reads per control step). A Python loop of constant length:
         unrolled when traced (ONNX)."""
         steps = int(steps or self.cfg.steps)
-        w_e, m, c = self.folded_first_layer(steps) if folded is None else folded
+        w_e, m, c = self._folded(steps) if folded is None else folded
         base = nn.functional.linear(embedding, w_e)  # (N, H): the observation's part of every Euler step
         rest = self.head[1:]
         a = noise

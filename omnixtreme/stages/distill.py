@@ -188,7 +188,6 @@ def make_env_and_teachers(cfg: DictConfig, s: DistillConfig):
     return env, teachers, raw
 
 
-
 def run(cfg: DictConfig, run_dir: Path) -> dict:
     from torch.utils.tensorboard import SummaryWriter
 

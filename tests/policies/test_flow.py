@@ -148,3 +148,22 @@ def test_checkpoint_round_trip_and_loader(tmp_path):
 
     assert policy(TensorDict({"student": obs}, batch_size=[4])).shape == (4, 29)
     assert isinstance(load_policy(tmp_path, class_name="flow_student"), StudentPolicy)
+
+
+def test_folded_layer_is_kept_until_the_weights_change():
+    m = tiny()
+    obs, noise = torch.randn(3, 1504), torch.randn(3, 29)
+    with torch.no_grad():
+        first = m.sample(obs, noise)
+        kept = m._fold_cache[1]
+        assert m.sample(obs, noise).equal(first) and m._fold_cache[1] is kept  # same weights: not refolded
+        optimizer = torch.optim.SGD(m.parameters(), lr=0.1)
+    m.loss(obs, noise).backward()
+    optimizer.step()  # in-place weight update: the fold must follow
+    with torch.no_grad():
+        after = m.sample(obs, noise)
+        w_e, mm, c = m.folded_first_layer(5)
+        torch.testing.assert_close(m._fold_cache[1][1], mm)
+        assert not after.allclose(first)
+        m.load_state_dict(tiny().state_dict())  # copied-in weights: refolded too
+        torch.testing.assert_close(m.sample(obs, noise), first)
