@@ -43,13 +43,11 @@ def sync(device: torch.device) -> None:
 
 
 def build_runner(device: str, worlds: int, motion: str, overrides: list[str], log_dir: str):
-    """The expert stage's runner (omnixtreme/stages/expert.py run(), minus resume / export)."""
+    """The expert stage's runner (omnixtreme/stages/expert.py make_runner) with its logging hooks."""
     from hydra import compose, initialize_config_dir
 
-    from omnixtreme import distributed, train
-    from omnixtreme.envs import make_env
-    from omnixtreme.envs.wrappers import ExpertIdObservation
-    from omnixtreme.stages.expert import _attach_progress_bar, env_config, runner_config
+    from omnixtreme import train
+    from omnixtreme.stages.expert import _attach_progress_bar, make_runner
     from omnixtreme.stages.history import TrainingHistory
 
     # importing omnixtreme.train registers the config's resolvers (run_name)
@@ -57,17 +55,7 @@ def build_runner(device: str, worlds: int, motion: str, overrides: list[str], lo
         cfg = compose("train", overrides=["stage=expert", "stage.batched=true", f"device={device}",
                                           f"motion={motion}", f"num_envs={worlds}", *overrides])
     train.apply_matmul_precision(cfg)  # as training does (TF32 matmuls by default)
-    torch.manual_seed(int(cfg.seed))
-    env = make_env("g1_tracking", env_config(cfg))
-    batched = bool(cfg.stage.get("batched", False))
-    if batched:
-        env = ExpertIdObservation(env)
-    runner = distributed.DataParallelRunner(env, runner_config(cfg.stage, num_experts=env.motion.num_clips),
-                                            log_dir=log_dir, device=str(env.device))
-    if batched:
-        from omnixtreme.policies.batched_mlp import use_expert_major_layout
-
-        use_expert_major_layout(runner, env.motion.num_clips)
+    runner, env = make_runner(cfg, Path(log_dir))
     history = TrainingHistory(list(env.motion.clip_names), env.device)
     bar = _attach_progress_bar(runner, 10 ** 6, history, "profile")  # the training loop's own logging hooks
     bar.disable = True

@@ -263,9 +263,9 @@ def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str
     return bar
 
 
-def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, export: bool = True) -> dict:
-    """PPO on the tracking env; `obs_groups` restricts the env's observation groups (None: its default),
-    `export=False` skips the fp16 expert export (policies that do not read the `policy` group)."""
+def make_runner(cfg: DictConfig, log_dir: Path, obs_groups: list[str] | None = None):
+    """(rsl-rl runner, env) of a train config: the tracking env (batched experts: one clip per world group, the
+    expert id observed), rsl-rl's runner on it (data-parallel under torchrun), the expert-major layout."""
     from omnixtreme.envs import make_env
 
     torch.manual_seed(int(cfg.seed))
@@ -282,12 +282,20 @@ def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, exp
                               f"(num_envs={env.num_envs})")
         env = ExpertIdObservation(env)
     train_cfg = runner_config(cfg.stage, num_experts=env.motion.num_clips)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    runner = distributed.DataParallelRunner(env, train_cfg, log_dir=str(run_dir), device=str(env.device))
+    runner = distributed.DataParallelRunner(env, train_cfg, log_dir=str(log_dir), device=str(env.device))
     if batched:  # E equal consecutive world groups: no per-forward sort / scatter / host read of group sizes
         from omnixtreme.policies.batched_mlp import use_expert_major_layout
 
         use_expert_major_layout(runner, env.motion.num_clips)
+    return runner, env
+
+
+def run(cfg: DictConfig, run_dir: Path, obs_groups: list[str] | None = None, export: bool = True) -> dict:
+    """PPO on the tracking env; `obs_groups` restricts the env's observation groups (None: its default),
+    `export=False` skips the fp16 expert export (policies that do not read the `policy` group)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    runner, env = make_runner(cfg, run_dir, obs_groups)
+    batched = bool(cfg.stage.get("batched", False))
     if cfg.resume:
         checkpoint = latest_checkpoint(run_dir)
         if checkpoint is not None:
