@@ -7,6 +7,7 @@ defaults:                  # unset = the policy's own DR preset and actuator mod
 
 checkpoint: ???            # rsl-rl run folder (latest model_<it>.pt), a model_<it>.pt, an exported .safetensors, or a folder of them (each on its own clip)
 motion: null               # clip file or folder (synthetic clips under data/motions/synthetic/ are generated on demand); null = the clips the policy was trained on
+ground_motion: null        # true / false: ground the clips or not (null = as the policy was trained; configs without the key: true)
 policy: auto               # loader: auto | rsl_rl_expert | exported_expert | pkg.module:Class (omnixtreme.policies)
 device: cpu                # cpu | cuda | cuda:N
 num_rollouts: 10           # rollouts per window (parallel worlds)

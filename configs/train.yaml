@@ -9,6 +9,7 @@ defaults:
 
 robot: unitree_g1          # folder under robots/ or path to a robot yaml
 motion: data/motions/synthetic/squat.csv   # clip file or folder (CSV + index.csv, or npz); synthetic clips are generated on demand
+ground_motion: true        # shift each clip vertically so its feet stand on the floor (omnixtreme/motion/library.py)
 device: cpu                # cpu | cuda | cuda:N
 num_envs: 8                # worlds
 seed: 0

@@ -29,7 +29,8 @@ def evaluate_sim2sim(policy_path: str | Path, motion_path: str | Path, seeds: in
     robot = load_robot()
     policy = OnnxPolicy(policy_path, threads=threads)
     dt = float(policy.metadata["control_dt"])
-    motion = MotionLibrary.load(motion_path, robot, "cpu", control_dt=dt)
+    motion = MotionLibrary.load(motion_path, robot, "cpu", control_dt=dt,
+                                ground=bool(policy.metadata.get("ground_motion", False)))
     backend = MuJoCoBackend(robot, actuator, physics_dt, dt)
     clips = []
     bar = tqdm(total=motion.num_clips * seeds, desc="sim2sim", disable=not progress)

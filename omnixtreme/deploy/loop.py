@@ -188,7 +188,8 @@ def run_sim2sim(policy_path: str | Path, motion_path: str | Path, robot: RobotCo
     robot = robot or load_robot()
     policy = policy_path if hasattr(policy_path, "run") else OnnxPolicy(policy_path, threads=threads)
     dt = float(policy.metadata["control_dt"])
-    motion = MotionLibrary.load(motion_path, robot, "cpu", control_dt=dt)
+    motion = MotionLibrary.load(motion_path, robot, "cpu", control_dt=dt,
+                                ground=bool(policy.metadata.get("ground_motion", False)))
     backend = MuJoCoBackend(robot, actuator, physics_dt, dt)
     loop = DeployLoop(policy, backend, robot, motion, clip, cfg)
     loop.reset_plant()

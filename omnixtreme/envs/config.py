@@ -167,6 +167,11 @@ class MotionConfig:
     """Length of each synthetic clip [s]."""
     cache_dir: str | None = "data/cache"
     """MotionLibrary cache folder."""
+    ground: bool = False
+    """Shift each clip vertically so its feet stand on the floor (retargeted clips float or sink by cm);
+    train.yaml turns it on (`ground_motion`), saved configs without the key keep the clips as stored."""
+    ground_tolerance: float = 0.005
+    """Clips whose floor level is within this of z = 0 [m] are left as they are."""
 
 
 @dataclass
@@ -231,6 +236,17 @@ def reference_lookahead_of(train_config) -> int:
     config predates the field or is missing): whatever runs the policy must show it that reference frame."""
     obs = (train_config or {}).get("observations") or {}
     return int(obs.get("reference_lookahead", 0) or 0)
+
+
+def ground_motion_of(train_config) -> bool:
+    """Whether a policy was trained on grounded clips (MotionConfig.ground), from its saved train config: the
+    `ground_motion` key of train.yaml, or an env block's motion.ground; False when the config predates both
+    (those policies saw the clips as stored). Whatever runs the policy must show it the same reference."""
+    cfg = train_config or {}
+    if "ground_motion" in cfg:
+        return bool(cfg["ground_motion"])
+    motion = (cfg.get("env") or {}).get("motion")
+    return bool(motion.get("ground", False)) if isinstance(motion, dict) else False
 
 
 def register_configs() -> None:

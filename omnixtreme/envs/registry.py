@@ -1,7 +1,7 @@
 """Task registry: `make_env(name, cfg, motion=None, sim=None, clip_assignment=None)`.
 
 `cfg` may be a TrackingEnvConfig, or a mapping / Hydra DictConfig: either the env's own fields, or the
-project's train/bench config (keys num_envs|num_worlds, device, seed, robot, motion, dr.preset,
+project's train/bench config (keys num_envs|num_worlds, device, seed, robot, motion, ground_motion, dr.preset,
 actuator.{name,params}, sim.{physics_dt,decimation,...}, and an optional `env:` block of env fields).
 """
 
@@ -77,6 +77,10 @@ def coerce_config(cfg) -> TrackingEnvConfig:
     if "motion" in raw:
         m = raw["motion"]
         values["motion"] = {"paths": [m]} if isinstance(m, str) else ({"paths": list(m)} if isinstance(m, list) else m)
+    if "ground_motion" in raw:  # train.yaml's switch for MotionConfig.ground (the `motion` key is a path there)
+        if not isinstance(raw["ground_motion"], bool):
+            raise ValueError(f"ground_motion: must be true or false, got {raw['ground_motion']!r}")
+        values["motion"] = {**values.get("motion", {}), "ground": raw["ground_motion"]}
     if "sim" in raw and isinstance(raw["sim"], Mapping):
         sim = dict(raw["sim"])
         for key in ("physics_dt", "decimation"):
@@ -101,12 +105,14 @@ def load_motion(cfg: TrackingEnvConfig, robot=None):
 
     dt = cfg.physics_dt * cfg.decimation
     if cfg.motion.paths:
-        return MotionLibrary.load(cfg.motion.paths, robot, cfg.device, control_dt=dt, cache_dir=cfg.motion.cache_dir)
+        return MotionLibrary.load(cfg.motion.paths, robot, cfg.device, control_dt=dt, cache_dir=cfg.motion.cache_dir,
+                                  ground=cfg.motion.ground, ground_tolerance=cfg.motion.ground_tolerance)
     from omnixtreme.motion import synthetic  # the generator of small test / demo clips
 
     clips = [synthetic.make_clip(kind, robot=robot, duration=cfg.motion.synthetic_duration_s)
              for kind in cfg.motion.synthetic]
-    return MotionLibrary.from_clips(clips, robot, cfg.device, control_dt=dt)
+    return MotionLibrary.from_clips(clips, robot, cfg.device, control_dt=dt, ground=cfg.motion.ground,
+                                    ground_tolerance=cfg.motion.ground_tolerance)
 
 
 def _make_tracking(cfg: TrackingEnvConfig, motion=None, sim=None, **kwargs):

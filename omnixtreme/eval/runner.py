@@ -47,6 +47,8 @@ class EvalSettings:
     """At most this many worlds at once; more rollouts run in consecutive batches."""
     exbody2_metrics: bool = False
     """Also report ExBody2's E_vel, MPKPE and per-joint errors, upper / lower body (eval/exbody2_metrics.py)."""
+    ground_motion: bool | None = None
+    """Ground the eval clips (MotionConfig.ground); None = as in the policy's train config."""
 
 
 def eval_env_config(policy, motion_path: str | Path, settings: EvalSettings, num_envs: int):
@@ -71,6 +73,8 @@ def eval_env_config(policy, motion_path: str | Path, settings: EvalSettings, num
     cfg.observations.noise_enabled = bool(settings.obs_noise)
     groups = [g for g in ("policy", "critic", "student", "teacher") if g in set(policy.obs_groups)]
     cfg.observations.groups = groups or list(cfg.observations.groups)
+    if settings.ground_motion is not None:
+        cfg.motion.ground = bool(settings.ground_motion)
     cfg.clip_assignment = "free"  # worlds are pinned by reset_to
     return cfg
 

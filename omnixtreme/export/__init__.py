@@ -54,10 +54,11 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
     graph, info = build_deploy_graph(checkpoint)
     from omnixtreme.robot import load_robot
 
-    from omnixtreme.envs.config import reference_lookahead_of
+    from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
 
     return export_onnx(graph, out, graph_metadata(graph, load_robot(), source=info["source"],
-                                                  reference_lookahead=reference_lookahead_of(info["train_config"])))
+                                                  reference_lookahead=reference_lookahead_of(info["train_config"]),
+                                                  ground_motion=ground_motion_of(info["train_config"])))
 
 
 __all__ = ["DeployGraph", "INPUT_NAMES", "OUTPUT_NAMES", "OnnxPolicy", "TorsoFK", "build_deploy_graph",

@@ -3,7 +3,8 @@
 Metadata (`metadata_props`, every value a JSON string): format, joint_names, kp, kd, action_scale,
 default_joint_pos, control_dt, physics_dt, history_length, action_clip, euler_steps, inputs / outputs (names
 and shapes), observation_layout (student p | c | h slices), residual_layout (when a residual is inside),
-torso_fk (bodies and joints of the chain), imu_site, anchor_body, source checkpoint, parameter counts.
+torso_fk (bodies and joints of the chain), imu_site, anchor_body, source checkpoint, parameter counts,
+reference_lookahead and ground_motion (the reference frame and clip grounding the policy was trained with).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ FORMAT = "omnixtreme.deploy_graph.v1"
 
 
 def graph_metadata(graph: DeployGraph, robot: RobotConfig, control_dt: float = 0.02, physics_dt: float = 0.005,
-                   source: str = "", reference_lookahead: int = 0) -> dict[str, object]:
+                   source: str = "", reference_lookahead: int = 0, ground_motion: bool = False) -> dict[str, object]:
     """Everything a runtime needs besides the weights (values are JSON-serialisable)."""
     from omnixtreme.policies.residual import residual_layout
 
@@ -39,6 +40,8 @@ def graph_metadata(graph: DeployGraph, robot: RobotConfig, control_dt: float = 0
         "control_dt": control_dt, "physics_dt": physics_dt, "history_length": K, "action_clip": graph.action_clip,
         # the ref_* inputs are the clip's frame (current tick + this), as in training (observations.reference_lookahead)
         "reference_lookahead": int(reference_lookahead),
+        # the clips' vertical grounding the policy was trained with (MotionConfig.ground): the runtime loads them so
+        "ground_motion": bool(ground_motion),
         "euler_steps": graph.steps, "quaternion_order": "wxyz",
         "inputs": {n: shapes[n] for n in INPUT_NAMES}, "outputs": {n: out_shapes[n] for n in OUTPUT_NAMES},
         "observation_layout": {"dim": student.dim, "slices": student.as_dict()},

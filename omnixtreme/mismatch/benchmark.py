@@ -382,7 +382,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
     if policy is not None:
         from omnixtreme.motion import MotionLibrary
 
-        lib = MotionLibrary.load(motion, robot, "cpu", control_dt=plant.control_dt)
+        lib = MotionLibrary.load(motion, robot, "cpu", control_dt=plant.control_dt, ground=False)  # see ExpertDriver
         starts = np.random.default_rng([seed, 2])  # start frames: the effect draws stay those of the standing run
     rows, t_start = [], time.time()
     for i in range(cases):

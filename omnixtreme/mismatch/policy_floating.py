@@ -84,8 +84,10 @@ class ExpertDriver:
         self.q0 = np.asarray(act["default_joint_pos"], dtype=np.float64)
         if not (np.allclose(act["kp"], robot.kp) and np.allclose(act["kd"], robot.kd)):
             raise ValueError(f"{exc.policy}: the expert's PD gains differ from the plant's robot")
+        # ground=False: the clip as stored, as the expert drivers were trained and the documented benchmark
+        # recordings (docs/results/mismatch_policy.md) were made; the excitation only needs a plausible motion
         self.motion = exc.motion if hasattr(exc.motion, "get_clip") else MotionLibrary.load(
-            exc.motion, robot, "cpu", control_dt=plant.control_dt)
+            exc.motion, robot, "cpu", control_dt=plant.control_dt, ground=False)
         self.clip, self.exc = int(exc.clip), exc
         from omnixtreme.envs.config import reference_lookahead_of
 

@@ -4,6 +4,14 @@ Every clip is resampled to the control rate, run through torch FK once, and pack
 [joint_pos | joint_vel | body_pos_w | body_quat_w | body_lin_vel_w | body_ang_vel_w] for the tracked bodies,
 plus the root angular velocity in the root frame (3, derived at load: the reset state is one column gather).
 `get()` is then a single row gather (one kernel) plus free reshapes. Processed clips are cached on disk.
+
+Grounding (`ground=True`; training turns it on through train.yaml's `ground_motion`): retargeted clips often float or sink as a whole (the ASAP clips of
+../shared/motions stand 2-8 cm above the floor, walk__gmt_walk_stand 2 cm below it). A robot on the floor cannot
+follow that offset, so it stays in every body's z error (BeyondMimic's relative body positions keep the
+reference z) and in the anchor-height reward and termination. Each clip is shifted vertically by one constant so
+that its floor level (the `floor_percentile` of the lower sole height, the complexity metrics' definition) is at
+z = 0; clips already within `ground_tolerance` of it are left bit-for-bit as they are. The shift is kept in
+`clip_ground_offsets`.
 """
 
 from __future__ import annotations
@@ -89,8 +97,11 @@ def frame_layout(num_joints: int, num_bodies: int) -> dict[str, tuple[slice, tup
 class ClipProcessor:
     """Resample -> FK -> velocities -> complexity metrics -> packed fp32 rows, for one robot and settings."""
 
-    def __init__(self, robot: RobotConfig, device, control_dt: float, complexity_cfg: ComplexityConfig):
+    def __init__(self, robot: RobotConfig, device, control_dt: float, complexity_cfg: ComplexityConfig,
+                 ground: bool = False, ground_tolerance: float = 0.005):
         self.robot = robot
+        self.ground = bool(ground)
+        self.ground_tolerance = float(ground_tolerance)
         self.model = robot.compile_model()
         self.device = torch.device(device)
         self.dt = control_dt
@@ -112,6 +123,14 @@ class ClipProcessor:
         quat = quat_make_continuous(quat, dim=0)
         ids = self.body_ids
         soles = torch.stack([self.kin.sole_height(pos, quat, f) for f in self.robot.foot_bodies], dim=-1)
+        offset = 0.0
+        if self.ground:
+            floor = float(torch.quantile(soles.min(dim=-1).values, self.complexity_cfg.floor_percentile / 100.0))
+            if abs(floor) > self.ground_tolerance:
+                offset = -floor
+                pos = pos.clone()
+                pos[..., 2] += offset
+                soles = soles + offset
         feet = self.kin.body_ids(self.robot.foot_bodies)
         foot_speed = linear_velocity(pos[:, feet], self.dt).norm(dim=-1)
         metrics = clip_metrics(traj.joint_pos, self.kin.center_of_mass(pos, quat), soles, foot_speed, self.dt,
@@ -120,12 +139,13 @@ class ClipProcessor:
                   linear_velocity(pos[:, ids], self.dt), angular_velocity(quat[:, ids], self.dt)]
         rows = torch.cat([f.reshape(traj.num_frames, -1) for f in fields], dim=1).to(torch.float32)
         return {"name": clip.name, "fps_source": float(clip.fps), "frames": rows.cpu(), "metrics": metrics,
-                "body_names": list(self.body_names)}
+                "body_names": list(self.body_names), "ground_offset_m": offset}
 
     def settings(self, checks: ValidationConfig) -> dict:
         """Everything besides the source bytes that changes a cache entry."""
         contact = {k: v for k, v in dataclasses.asdict(self.complexity_cfg).items() if k != "normalization"}
         return {"control_dt": self.dt, "checks": dataclasses.asdict(checks), "contact": contact,
+                "ground": [self.ground, self.ground_tolerance],
                 "bodies": self.body_names,
                 "feet": self.robot.foot_bodies, "joints": self.robot.joint_names,
                 "model": cache.model_fingerprint(self.model)}
@@ -151,6 +171,8 @@ class MotionLibrary:
         self.clip_offsets = torch.cumsum(self.clip_num_frames, 0) - self.clip_num_frames
         self._clip_last = self.clip_num_frames - 1  # get()'s clamp bound, built once (not per call)
         self.clip_fps_source = torch.tensor([e["fps_source"] for e in entries], dtype=torch.float32, device=device)
+        self.clip_ground_offsets = torch.tensor([float(e.get("ground_offset_m", 0.0)) for e in entries])
+        """(C,) vertical shift [m] grounding added to each clip (CPU; 0 where it was within tolerance or off)."""
         frames = torch.cat([e["frames"] for e in entries]).to(device)
         # Derived per-frame column, computed once here on the library's device (the same float32 ops as the
         # env did on every reset): the root angular velocity in the root frame, so that a reset state
@@ -176,15 +198,16 @@ class MotionLibrary:
     def load(cls, paths_or_dir, robot: RobotConfig | None = None, device: torch.device | str = "cpu",
              control_dt: float = 0.02, cache_dir: str | Path | None = "data/cache", fps: float | None = None,
              checks: ValidationConfig = ValidationConfig(), complexity: ComplexityConfig = ComplexityConfig(),
-             skip_invalid: bool = False) -> "MotionLibrary":
+             skip_invalid: bool = False, ground: bool = False, ground_tolerance: float = 0.005) -> "MotionLibrary":
         """Load clips from files or folders (recursively; .csv Unitree, .npz mjlab), using the cache if given.
+        ground / ground_tolerance: put each clip's floor level at z = 0 (module docstring).
 
         A relative cache_dir is taken from the project root. With skip_invalid, bad clips are left out with a
         warning (messages in load_stats.skipped) instead of raising MotionFormatError.
         """
         start = time.perf_counter()
         robot = robot or load_robot()
-        processor = ClipProcessor(robot, device, control_dt, complexity)
+        processor = ClipProcessor(robot, device, control_dt, complexity, ground, ground_tolerance)
         files = find_motion_files(paths_or_dir)
         if not files:
             raise MotionFormatError(str(paths_or_dir), "no motion files (.csv, .npz) found")
@@ -229,9 +252,10 @@ class MotionLibrary:
 
     @classmethod
     def from_clips(cls, clips: list[RawClip], robot: RobotConfig | None = None, device="cpu",
-                   control_dt: float = 0.02, complexity: ComplexityConfig = ComplexityConfig()) -> "MotionLibrary":
+                   control_dt: float = 0.02, complexity: ComplexityConfig = ComplexityConfig(),
+                   ground: bool = False, ground_tolerance: float = 0.005) -> "MotionLibrary":
         """A library from in-memory clips (synthetic data, tests); no cache."""
-        processor = ClipProcessor(robot or load_robot(), device, control_dt, complexity)
+        processor = ClipProcessor(robot or load_robot(), device, control_dt, complexity, ground, ground_tolerance)
         entries = [processor.process(c) for c in clips]
         return cls(entries, processor, [c.path for c in clips], complexity.normalization,
                    LoadStats(processed=len(entries)))

@@ -49,9 +49,9 @@ from tqdm import tqdm
 
 from omnixtreme import distributed
 from omnixtreme.config import ConfigError
-from omnixtreme.envs.config import reference_lookahead_of
+from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
 from omnixtreme.stages.distill_utils import (Timer, bf16_autocast, check_lookahead, gpu_memory, gradient_steps,
-                                             inference_benchmark, resume_student)
+                                             inference_benchmark, inherit_grounding, resume_student)
 
 
 @dataclass
@@ -167,6 +167,8 @@ def make_env_and_teachers(cfg: DictConfig, s: DistillConfig):
     if not cfg.get("experts"):
         raise ConfigError("experts: give the folder of exported experts: stage=distill experts=<dir>")
     teachers = BatchedTeachers.from_folder(str(cfg.experts), str(cfg.device))
+    inherit_grounding(cfg, {name: ground_motion_of(m.get("train_config"))
+                            for name, m in zip(teachers.names, teachers.metas)}, "experts")
     raw = env_config(cfg)
     raw["motion"] = teachers.motion_paths
     raw["observations"] = {**(raw.get("observations") or {}), "groups": ["policy", "student"]}

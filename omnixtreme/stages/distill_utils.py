@@ -99,6 +99,27 @@ def check_lookahead(env, trained: dict[str, int], what: str) -> None:
                           f"++observations.reference_lookahead={next(iter(wrong.values()))}")
 
 
+def inherit_grounding(cfg, trained: dict[str, bool], what: str) -> bool:
+    """Set the run's `ground_motion` to the one its teachers / base were trained with: their actions are only
+    right for the reference they saw, and the saved config then tells export and deploy what this policy saw."""
+    values = set(trained.values())
+    if len(values) > 1:
+        from omnixtreme.config import ConfigError
+
+        on = sorted(name for name, g in trained.items() if g)
+        raise ConfigError(f"{what}: mixed clip grounding (ground_motion true for {', '.join(on)}, false for the "
+                          "rest); train them alike")
+    value = values.pop() if values else bool(cfg.get("ground_motion", False))
+    if cfg.get("ground_motion") is not None and bool(cfg.get("ground_motion")) != value:
+        print(f"[{what}] ground_motion={str(value).lower()}: as the {what} were trained (the run asked for "
+              f"{str(bool(cfg.get('ground_motion'))).lower()})", flush=True)
+    from omegaconf import open_dict
+
+    with open_dict(cfg):
+        cfg.ground_motion = value
+    return value
+
+
 def bf16_autocast(device, enabled: bool):
     """bfloat16 autocast of a student's forward (and the backward through it) on `device`; parameters, optimizer
     state and the loss reduction stay float32 (autocast keeps mse_loss / reductions in float32)."""

@@ -32,8 +32,8 @@ from omegaconf import DictConfig, OmegaConf
 from omnixtreme import distributed
 from omnixtreme.algorithms.ppo import algorithm_class_name
 from omnixtreme.config import PROJECT_ROOT, ConfigError
-from omnixtreme.envs.config import reference_lookahead_of
-from omnixtreme.stages.distill_utils import check_lookahead
+from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
+from omnixtreme.stages.distill_utils import check_lookahead, inherit_grounding
 from omnixtreme.stages.expert import _attach_progress_bar, env_config, latest_checkpoint, learn_within_budget
 from omnixtreme.stages.history import TrainingHistory
 
@@ -111,6 +111,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     if warmup < 0 or warmup > int(st.max_iterations):
         raise ConfigError(f"stage.critic_warmup_iterations: {warmup} must lie in [0, stage.max_iterations]")
     torch.manual_seed(int(cfg.seed))
+    inherit_grounding(cfg, {str(saved["path"]): ground_motion_of(saved.get("train_config"))}, "base")
     env = make_env("g1_tracking", residual_env_config(cfg))
     check_lookahead(env, {str(saved["path"]): reference_lookahead_of(saved.get("train_config"))}, "base")
     if bool(st.power_penalty) != bind_knee_power(env):

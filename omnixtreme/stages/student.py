@@ -103,6 +103,10 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     s = StudentConfig.from_stage(cfg.stage)
     torch.manual_seed(int(cfg.seed) + s.seed_offset)
     teacher = load_teacher(str(s.teacher), str(cfg.device))
+    from omnixtreme.envs.config import ground_motion_of
+    from omnixtreme.stages.distill_utils import inherit_grounding
+
+    inherit_grounding(cfg, {str(s.teacher): ground_motion_of(teacher.train_config)}, "stage.teacher")
     env, env_raw = make_env(cfg, s)
     device, n = env.device, env.num_envs
     t_dim = env.obs_layouts["teacher"].dim

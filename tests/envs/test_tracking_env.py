@@ -219,6 +219,11 @@ def test_config_coercion_and_hydra_registration():
     assert cfg.terminations.scale == 1.5 and cfg.rewards.action_rate.weight == -0.2
     assert cfg.rewards.anchor_pos.std == 0.3
     assert cfg.dr_config().action_delay == (0, 4)
+    assert cfg.motion.ground is False  # a saved config without ground_motion: the clips as stored
+    grounded = coerce_config({"motion": "a.csv", "ground_motion": True})
+    assert grounded.motion.ground is True and grounded.motion.paths == ["a.csv"]
+    with pytest.raises(ValueError, match="ground_motion: must be true or false"):
+        coerce_config({"motion": "a.csv", "ground_motion": "yes"})
     with pytest.raises(ValueError):
         coerce_config({"env": {"nonsense": 1}})
     with pytest.raises(ValueError):

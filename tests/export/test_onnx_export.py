@@ -119,7 +119,7 @@ def test_parity_on_recorded_env_observations(robot, tmp_path):
 def test_metadata_and_cli(robot, tmp_path, capsys):
     flow = random_flow(FlowConfig.tiny())
     ckpt = tmp_path / "student_3.pt"
-    save_student(ckpt, flow, iteration=3, train_config={"action_clip": None})
+    save_student(ckpt, flow, iteration=3, train_config={"action_clip": None, "ground_motion": True})
     out = tmp_path / "policy.onnx"
     assert export_main([f"checkpoint={tmp_path}", f"out={out}"]) == 0
     assert "wrote" in capsys.readouterr().out
@@ -130,6 +130,7 @@ def test_metadata_and_cli(robot, tmp_path, capsys):
     assert np.allclose(m["default_joint_pos"], robot.q0) and m["control_dt"] == 0.02
     assert m["observation_layout"]["dim"] == 1504 and m["observation_layout"]["slices"]["h"] == [154, 1504]
     assert m["source"].endswith("student_3.pt") and m["has_residual"] is False and m["euler_steps"] == 5
+    assert m["ground_motion"] is True and m["reference_lookahead"] == 0  # deploy loads the clips as in training
     assert ort.input_names == list(INPUT_NAMES)
     # the exported q_target follows the metadata's action law
     inputs = DeployGraph(flow, robot).example_inputs(1, torch.Generator().manual_seed(0))

@@ -155,3 +155,42 @@ def test_reset_state_is_the_root_and_joint_state_of_the_frame(lib):
     ang_b = quat_apply_inverse(ref.root_quat, ref.root_ang_vel_w)  # what the env computed on every reset
     assert torch.equal(qvel, torch.cat([ref.root_lin_vel_w, ang_b, ref.joint_vel], dim=-1))
     assert torch.equal(ref.root_ang_vel_b, ang_b)
+
+
+def _shifted(clip, dz: float):
+    import dataclasses
+
+    root = clip.root_pos.copy()
+    root[:, 2] += dz
+    return dataclasses.replace(clip, name=f"{clip.name}_{dz:+.3f}", root_pos=root)
+
+
+@pytest.mark.parametrize("dz", [0.06, -0.03])
+def test_grounding_puts_a_floating_or_sunken_clip_on_the_floor(robot, dz):
+    from omnixtreme.motion.synthetic import make_clip
+
+    clip = make_clip("squat", robot=robot, duration=2.0)
+    plain = MotionLibrary.from_clips([clip], robot)
+    moved = _shifted(clip, dz)
+    as_stored = MotionLibrary.from_clips([moved], robot, ground=False)
+    grounded = MotionLibrary.from_clips([moved], robot, ground=True)
+    assert as_stored.clip_ground_offsets.tolist() == [0.0]
+    # the synthetic squat stands on the floor (its own offset is within tolerance), so grounding undoes dz
+    assert float(grounded.clip_ground_offsets[0]) == pytest.approx(-dz, abs=0.005)
+    a, b, c = (lib.get_clip(0) for lib in (plain, as_stored, grounded))
+    assert torch.allclose(b.body_pos_w[..., 2], a.body_pos_w[..., 2] + dz, atol=1e-5)
+    shift = float(grounded.clip_ground_offsets[0])
+    assert torch.allclose(c.body_pos_w[..., 2], b.body_pos_w[..., 2] + shift, atol=1e-5)
+    for name in ("joint_pos", "joint_vel", "body_quat_w", "body_lin_vel_w", "body_ang_vel_w"):
+        assert torch.equal(getattr(c, name), getattr(b, name)), name
+    assert torch.equal(c.body_pos_w[..., :2], b.body_pos_w[..., :2])
+    qpos, _ = grounded.reset_state(grounded.get(torch.zeros(1, dtype=torch.long), torch.zeros(1, dtype=torch.long)))
+    assert float(qpos[0, 2]) == pytest.approx(float(c.root_pos[0, 2]))  # resets start from the grounded root
+
+
+def test_grounding_leaves_clips_within_tolerance_bit_for_bit(robot, synthetic_dir, tmp_path):
+    on = MotionLibrary.load(synthetic_dir, robot, cache_dir=tmp_path, ground=True)
+    off = MotionLibrary.load(synthetic_dir, robot, cache_dir=tmp_path, ground=False)
+    assert torch.equal(on.frames, off.frames) and not on.clip_ground_offsets.any()
+    # the switch is part of the cache key: two entries per clip, neither served for the other
+    assert off.load_stats.cache_hits == 0 and len(list(tmp_path.rglob("*.pt"))) == 2 * on.num_clips

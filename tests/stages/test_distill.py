@@ -124,6 +124,24 @@ def test_policies_must_see_the_reference_frame_they_were_trained_on():
         check_lookahead(env, {"walk": 0, "jump": 1}, "experts")
 
 
+def test_students_inherit_the_clip_grounding_their_teachers_saw():
+    from omegaconf import OmegaConf
+
+    from omnixtreme.config import ConfigError
+    from omnixtreme.envs.config import ground_motion_of
+    from omnixtreme.stages.distill_utils import inherit_grounding
+
+    assert ground_motion_of(None) is False and ground_motion_of({"motion": "a.csv"}) is False  # predates the key
+    assert ground_motion_of({"ground_motion": True}) is True
+    assert ground_motion_of({"env": {"motion": {"ground": True}}}) is True
+    cfg = OmegaConf.create({"ground_motion": True, "seed": 0})
+    OmegaConf.set_struct(cfg, True)
+    assert inherit_grounding(cfg, {"walk": False, "jump": False}, "experts") is False
+    assert cfg.ground_motion is False  # saved with the run: export and deploy read it back
+    with pytest.raises(ConfigError, match="experts: mixed clip grounding .*true for jump"):
+        inherit_grounding(cfg, {"walk": False, "jump": True}, "experts")
+
+
 def test_bf16_gradient_steps_run_the_student_in_bf16_and_learn():
     from omnixtreme.policies.flow import FlowConfig
     from omnixtreme.policies.student import build_student
