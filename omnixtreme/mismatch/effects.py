@@ -43,6 +43,11 @@ class Effect:
     specs: tuple[ParamSpec, ...] = ()
     whole_body = False
     stateful = False
+    thread_safe = False
+    """Whether replay windows with this effect may run on several threads at once (one MjData each): true where
+    the hooks keep per-step state only in the `state` dict they are given, never on the instance. False by
+    default, since a user effect may (the benchmark's out-of-library cogging torque keeps the last q on itself);
+    the library's effects set it."""
 
     def __init__(self, robot, joints=(), **params):
         self.robot = robot
@@ -277,6 +282,10 @@ class GroundFriction(Effect):
 LIBRARY: dict[str, type[Effect]] = {cls.name: cls for cls in (
     ActionDelay, KpScale, KdScale, Armature, ViscousFriction, CoulombFriction, TorqueLimit, TorqueSpeedLimit,
     Backlash, EncoderOffset, MassOffset, GroundFriction, PowerLimit)}
+
+
+for _cls in LIBRARY.values():  # every library hook keeps its per-step state in `state` (backlash's
+    _cls.thread_safe = True  # `_history` is written by prepare(), before the windows run)
 
 
 def make_effect(name: str, robot, joints=(), **params) -> Effect:

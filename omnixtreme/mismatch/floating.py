@@ -15,6 +15,7 @@ wxyz world orientation, base_linvel world frame [m/s], base_angvel body frame [r
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -23,13 +24,19 @@ import numpy as np
 from omnixtreme.mismatch.effects import Effect
 from omnixtreme.mismatch.plant import Plant, PlantConfig
 from omnixtreme.mismatch.recording import Recording, RecordingError
-from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult, effect_delay, sensor_offset, window_starts
+from omnixtreme.mismatch.replay import (ReplayConfig, ReplayResult, effect_delay, sensor_offset, threads_ok,
+                                        window_starts)
 
 BASE_KEYS = ("base_pos", "base_quat", "base_linvel", "base_angvel")
 BASE_DOFS = ("base_x", "base_y", "base_z", "base_rot_x", "base_rot_y", "base_rot_z")
 """Names of the six base coordinates in per-DOF arrays (position [m], rotation vector [rad])."""
 MASS_BODIES = ("torso_link", "pelvis", "left_wrist_yaw_link", "right_wrist_yaw_link")
 """Bodies a `mass_offset` is searched on (a payload on the torso or the pelvis, an object in a hand)."""
+REPLAY_THREADS = 2
+"""Threads a floating replay splits its windows over (one MjData each; MuJoCo releases the GIL in mj_step). With
+the floor contacts mj_step is ~85 % of a window's time (cProfile of a walking diagnosis: 49.6 of 58.2 s in
+simulate_full), so unlike the gantry replay a second thread pays on 2 cores: one replay of a 12-s walking
+recording's 29 windows 0.138 -> 0.085 s, the same predictions bit for bit."""
 NOISE_GROUPS = ("q", "qd", "base_pos", "base_rot", "base_linvel", "base_angvel")
 UNIT_NOISE = {"q": 2e-4, "qd": 1e-2, "base_pos": 2e-4, "base_rot": 1e-3, "base_linvel": 1e-2, "base_angvel": 1e-2}
 """Noise levels of the perturbed twins [rad, rad/s, m, rad, m/s, rad/s]; statistics are linear in the variances."""
@@ -292,8 +299,12 @@ class FloatingReplayer:
         qvel[:, bd:bd + 3], qvel[:, bd + 3:bd + 6], qvel[:, plant.dof_ids] = (rec.get("base_linvel"),
                                                                              rec.get("base_angvel"), rec.qd)
         self.raw_qpos, self.raw_qvel = qpos, qvel
+        self.twin_cache: dict = {}
+        """Twins' window start states by noise seed (`floating_diagnose._twin_floor`): one estimate per group."""
         self.qpos, self.qvel = self.estimated(qpos, qvel) if estimate else (qpos, qvel)
-        self._data = mujoco.MjData(m)
+        threads = max(1, self.cfg.threads or REPLAY_THREADS)
+        self._datas = [mujoco.MjData(m) for _ in range(threads)]
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         idx = self.starts[:, None] + np.arange(1, self.W + 1)[None]
         self.idx = idx
         self.ref_quat = quat[self.starts]
@@ -340,11 +351,22 @@ class FloatingReplayer:
         qpos0 = qpos0.copy()
         qpos0[:, plant.qpos_ids] -= offset
         out_p, out_v = np.empty((len(windows), self.W, plant.model.nq)), np.empty((len(windows), self.W, plant.model.nv))
-        for i, w in enumerate(windows):
-            k0 = self.starts[w]
-            sl = slice(k0, k0 + self.W)
-            out_p[i], out_v[i] = plant.simulate_full(self._data, qpos0[i], qvel0[i], targets[k0 * d:(k0 + self.W) * d],
-                                                     rec.kp[sl], rec.kd[sl], self.tau_ff[sl], effects, d, start_tick=k0)
+
+        def work(data, rows):
+            for i in rows:
+                k0 = self.starts[windows[i]]
+                sl = slice(k0, k0 + self.W)
+                out_p[i], out_v[i] = plant.simulate_full(data, qpos0[i], qvel0[i], targets[k0 * d:(k0 + self.W) * d],
+                                                         rec.kp[sl], rec.kd[sl], self.tau_ff[sl], effects, d,
+                                                         start_tick=k0)
+
+        # windows are independent (each resets its MjData): split over the threads, this one taking the first share
+        n_par = len(self._datas) if self._pool is not None and len(windows) > 1 and threads_ok(plant, effects) else 1
+        chunks = np.array_split(np.arange(len(windows)), n_par)
+        jobs = [self._pool.submit(work, data, rows) for data, rows in zip(self._datas[1:], chunks[1:])]
+        work(self._datas[0], chunks[0])
+        for job in jobs:
+            job.result()
         out_p[..., plant.qpos_ids] += offset
         plant.apply_model_edits([])
         return out_p, out_v

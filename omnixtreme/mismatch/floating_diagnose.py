@@ -97,30 +97,43 @@ class WholeBodyClaim:
 class OneTick:
     """One-tick predictions of a floating recording with its noise model (see the module docstring)."""
 
-    def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0, var: dict | None = None):
+    def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0, var: dict | None = None,
+                 like: "OneTick | None" = None):
+        """`like`: a OneTick of the same plant, recording and seed whose noise-free predictions and unit-noise
+        coefficients (13 one-tick replays of every tick, independent of `var`) are reused."""
         self.plant, self.rec = plant, rec
-        self.rp = FloatingReplayer(plant, rec, ReplayConfig(rec.control_dt))
-        n = len(self.rp.starts)
-        self.n = n
-        self.ticks = np.arange(n)
-        self.v_meas, p_meas = self.rp.qd_meas[:, 0], self.rp.q_meas[:, 0]
-        p0, v0 = self._pred([], None)
-        self.v0 = v0
-        rng = np.random.default_rng(seed)
         J = rec.q.shape[1]
-        cols = {"q": ("q", 6 + np.arange(J)), "qd": ("qd", 6 + np.arange(J)), "base_pos": ("q", np.arange(3)),
-                "base_rot": ("q", np.arange(3, 6)), "base_linvel": ("qd", np.arange(3)),
-                "base_angvel": ("qd", np.arange(3, 6))}
-        coef = np.zeros((2, len(NOISE_GROUPS), 35))
-        for k, g in enumerate(NOISE_GROUPS):
-            z = rng.normal(0, UNIT_NOISE[g], (n, group_width(g, J)))
-            for sign in (1, -1):
-                p, v = self._pred([], {g: sign * z})
-                coef[0, k] += np.mean((p - p0) ** 2, 0) / 2
-                coef[1, k] += np.mean((v - v0) ** 2, 0) / 2
-            stat, c = cols[g]
-            coef[0 if stat == "q" else 1, k, c] += UNIT_NOISE[g] ** 2  # the end state's own measurement noise
-        obs = np.stack([np.mean((p0 - p_meas) ** 2, 0), np.mean((v0 - self.v_meas) ** 2, 0)])
+        if like is not None:
+            assert like.plant is plant and like.rec is rec and like.seed == seed
+            self.rp, self.n, self.ticks, self.v_meas, self.v0 = like.rp, like.n, like.ticks, like.v_meas, like.v0
+            p0, p_meas, coef, obs = like._p0, like._p_meas, like.coef, like._obs
+            rng = np.random.default_rng(seed)
+            rng.bit_generator.state = like._rng_after_coef
+        else:
+            self.rp = FloatingReplayer(plant, rec, ReplayConfig(rec.control_dt))
+            n = len(self.rp.starts)
+            self.n = n
+            self.ticks = np.arange(n)
+            self.v_meas, p_meas = self.rp.qd_meas[:, 0], self.rp.q_meas[:, 0]
+            p0, v0 = self._pred([], None)
+            self.v0 = v0
+            rng = np.random.default_rng(seed)
+            cols = {"q": ("q", 6 + np.arange(J)), "qd": ("qd", 6 + np.arange(J)), "base_pos": ("q", np.arange(3)),
+                    "base_rot": ("q", np.arange(3, 6)), "base_linvel": ("qd", np.arange(3)),
+                    "base_angvel": ("qd", np.arange(3, 6))}
+            coef = np.zeros((2, len(NOISE_GROUPS), 35))
+            for k, g in enumerate(NOISE_GROUPS):
+                z = rng.normal(0, UNIT_NOISE[g], (n, group_width(g, J)))
+                for sign in (1, -1):
+                    p, v = self._pred([], {g: sign * z})
+                    coef[0, k] += np.mean((p - p0) ** 2, 0) / 2
+                    coef[1, k] += np.mean((v - v0) ** 2, 0) / 2
+                stat, c = cols[g]
+                coef[0 if stat == "q" else 1, k, c] += UNIT_NOISE[g] ** 2  # the end state's own measurement noise
+            obs = np.stack([np.mean((p0 - p_meas) ** 2, 0), np.mean((v0 - self.v_meas) ** 2, 0)])
+        n = self.n
+        self.seed, self._p0, self._p_meas, self._obs = seed, p0, p_meas, obs
+        self._rng_after_coef = rng.bit_generator.state
         scale = (robust_variances(obs, coef) if var is None
                  else np.array([var[g] / UNIT_NOISE[g] ** 2 for g in NOISE_GROUPS]))
         self.var = {g: float(scale[k] * UNIT_NOISE[g] ** 2) for k, g in enumerate(NOISE_GROUPS)}
@@ -129,7 +142,7 @@ class OneTick:
         zs = {g: rng.normal(0, np.sqrt(self.var[g]), (n, group_width(g, J))) for g in NOISE_GROUPS}
         vp = self._pred([], zs)[1]
         vm = self._pred([], {g: -z for g, z in zs.items()})[1]
-        self.bias = (vp + vm) / 2 - v0
+        self.bias = (vp + vm) / 2 - self.v0
         """(n, 35) mean shift of a one-tick prediction from a start with sensor noise (contacts: nonlinear)."""
 
     def _pred(self, effects, noise: dict | None, ticks: np.ndarray | None = None):
@@ -156,7 +169,7 @@ JOINT_GROUPS = ("q", "qd")
 """Noise groups calibrated on the one-tick predictions where that is lower than the high-frequency estimate."""
 
 
-def sensor_noise(fp: FloatingPlant, rec: Recording) -> tuple[dict, dict]:
+def sensor_noise(fp: FloatingPlant, rec: Recording, one_tick: bool = False) -> tuple:
     """Sensor noise variance of every group: the recording's high-frequency content (`floating.hf_noise`), and for
     the joint groups q and qd the lower of that and the one-tick calibration (`OneTick` with var=None: the
     nominal plant's one-tick predictions from the measured states, whose mean squares are linear in the group
@@ -169,14 +182,16 @@ def sensor_noise(fp: FloatingPlant, rec: Recording) -> tuple[dict, dict]:
     Both only ever overestimate (unmodelled motion, a mismatched joint), hence the minimum. The base groups keep
     the high-frequency estimate: in the one-tick fit base_rot and base_angvel trade off through the stiff
     contacts (a tilted pose and a base spin move the same predicted velocities), so it is not identified there.
-    Returns ({group: variance}, {group: "hf" | "one-tick"})."""
+    Returns ({group: variance}, {group: "hf" | "one-tick"}), and with `one_tick=True` also the calibration's
+    OneTick (its noise-free predictions and coefficients serve `OneTick(..., like=it)`)."""
     var = {g: s ** 2 for g, s in hf_noise(rec).items()}
     how = {g: "hf" for g in var}
-    tick = OneTick(fp, rec).var
+    ot = OneTick(fp, rec)
+    tick = ot.var
     for g in JOINT_GROUPS:
         if tick[g] < var[g]:
             var[g], how[g] = tick[g], "one-tick"
-    return var, how
+    return (var, how, ot) if one_tick else (var, how)
 
 
 def _fit_friction(ot: OneTick, base_effects: list, train: np.ndarray, replay=None) -> WholeBodyClaim:
@@ -235,13 +250,16 @@ def _twin_floor(rp: FloatingReplayer, var: dict, effects, pred: ReplayResult, se
     """Per-DOF replay RMSE (35,) of twins of every window: the raw measurements plus sensor noise of one group
     at a time (unit level, scaled to the calibrated variance), passed through the same state estimate, replayed
     with `effects` against their own noise-free prediction `pred`, plus the compared measurement's own noise."""
-    rng = np.random.default_rng(seed)
     J, T = rp.rec.q.shape[1], rp.rec.num_ticks
     windows = np.arange(len(rp.starts))
     total = np.zeros(35)
     own = {"q": 6 + np.arange(J), "base_pos": np.arange(3), "base_rot": np.arange(3, 6)}
+    if seed not in rp.twin_cache:  # the twins' start states do not depend on the effects: one state estimate each
+        rng = np.random.default_rng(seed)
+        rp.twin_cache[seed] = {g: rp.twin_starts(windows, {g: rng.normal(0, UNIT_NOISE[g], (T, group_width(g, J)))})
+                               for g in NOISE_GROUPS}
     for g in NOISE_GROUPS:
-        start = rp.twin_starts(windows, {g: rng.normal(0, UNIT_NOISE[g], (T, group_width(g, J)))})
+        start = tuple(x.copy() for x in rp.twin_cache[seed][g])
         ms = np.mean((rp.run(effects, windows, start).q_pred - pred.q_pred) ** 2, (0, 1))
         if g in own:
             ms[own[g]] += UNIT_NOISE[g] ** 2
@@ -659,8 +677,8 @@ def diagnose_floating(plant, rec: Recording, cfg):
     held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
     train = np.setdiff1d(np.arange(nwin), held)
     base = rp.run()
-    var, noise_how = sensor_noise(fp, rec)
-    ot = OneTick(fp, rec, var=var)
+    var, noise_how, calib = sensor_noise(fp, rec, one_tick=True)
+    ot = OneTick(fp, rec, var=var, like=calib)
     floor = _twin_floor(rp, var, [], base)
     bj = joints_only(base)
     base_j, held_before = _rmse(bj.res_q), float(_rmse(bj.res_q[held], None))

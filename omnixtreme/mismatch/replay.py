@@ -24,8 +24,9 @@ class ReplayConfig:
 
     window_s: float = 1.0
     """Length of one open-loop window [s]."""
-    threads: int = 1
-    """Worker threads (one MjData each); the numpy PD law holds the GIL, so 1 is fastest on 2 cores."""
+    threads: int | None = None
+    """Worker threads (one MjData each); None: the replayer's default (gantry 1: without contacts mj_step is
+    cheap and the numpy PD law, which holds the GIL, dominates; floating `floating.REPLAY_THREADS`)."""
 
 
 @dataclass
@@ -58,6 +59,13 @@ def sensor_offset(effects: list[Effect], J: int) -> np.ndarray:
     return sum((e.params["offset"] for e in effects if isinstance(e, EncoderOffset)), np.zeros(J))
 
 
+def threads_ok(plant: Plant, effects: list[Effect]) -> bool:
+    """Whether windows may run on several threads at once: every effect keeps its per-step state in the
+    `state` dict (`Effect.thread_safe`), and the motor law is the numpy one (a torch actuator module keeps its
+    gains on itself between set_gains and torque)."""
+    return getattr(plant, "_torch_actuator", None) is None and all(e.thread_safe for e in effects)
+
+
 class Replayer:
     """Replays one recording under any effect set; caches what does not depend on the effects."""
 
@@ -68,7 +76,7 @@ class Replayer:
         if len(self.starts) == 0:
             raise ValueError(f"{rec.source}: recording shorter than one replay window ({self.cfg.window_s} s)")
         self.tau_ff = rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q)
-        self._datas = [mujoco.MjData(plant.model) for _ in range(max(1, self.cfg.threads))]
+        self._datas = [mujoco.MjData(plant.model) for _ in range(max(1, self.cfg.threads or 1))]
         self._pool = ThreadPoolExecutor(len(self._datas)) if len(self._datas) > 1 else None
         idx = self.starts[:, None] + np.arange(1, self.W + 1)[None]
         self.q_meas, self.qd_meas = rec.q[idx], rec.qd[idx]
@@ -98,7 +106,8 @@ class Replayer:
             return out
 
         jobs = list(zip(self._datas, chunks))
-        results = list(self._pool.map(work, jobs)) if self._pool else [work(j) for j in jobs]
+        results = (list(self._pool.map(work, jobs)) if self._pool and threads_ok(plant, effects)
+                   else [work(j) for j in jobs])
         flat = [r for chunk in results for r in chunk]
         q_pred = np.stack([r[0] for r in flat])
         qd_pred = np.stack([r[1] for r in flat])

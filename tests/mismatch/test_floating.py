@@ -85,3 +85,26 @@ def test_floating_diagnosis_needs_base_velocities(plant, tmp_path):
     with pytest.raises(RecordingError, match="base_linvel") as info:
         diagnose(plant, rec)
     assert str(path) in str(info.value)
+
+
+def test_floating_replay_threads_match_one_thread(plant, monkeypatch):
+    """Windows split over threads give the same predictions bit for bit (each window resets its own MjData); an
+    effect that is not thread-safe (state kept on the instance) runs on one thread."""
+    from omnixtreme.mismatch.benchmark import CoggingTorque
+
+    fp = plant.floating_twin()
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=3.0), [], seed=4)
+    effects = [make_effect("kd_scale", fp.robot, [3], scale=[0.6]), make_effect("action_delay", fp.robot, [4],
+               delay_s=[0.01]), make_effect("mass_offset", fp.robot, body="pelvis", delta_kg=1.0)]
+    one = FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=1), estimate=True).run(effects)
+    two_rp = FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=2), estimate=True)
+    two = two_rp.run(effects)
+    assert np.array_equal(one.q_pred, two.q_pred) and np.array_equal(one.qd_pred, two.qd_pred)
+    seen = []
+    real = fp.simulate_full
+    monkeypatch.setattr(fp, "simulate_full", lambda data, *a, **k: seen.append(id(data)) or real(data, *a, **k))
+    two_rp.run(effects)
+    assert len(set(seen)) == 2
+    seen.clear()
+    two_rp.run(effects + [CoggingTorque(fp.robot, [5], amplitude=[0.5])])
+    assert len(set(seen)) == 1
