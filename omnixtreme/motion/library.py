@@ -27,15 +27,14 @@ import torch
 
 from omnixtreme import PROJECT_ROOT
 from omnixtreme.motion import cache
-from omnixtreme.utils.math import quat_apply_inverse
 from omnixtreme.motion.clip import MotionFormatError, RawClip
-from omnixtreme.motion.complexity import ComplexityConfig, ComplexityTable, clip_metrics
+from omnixtreme.motion.complexity import ComplexityConfig, ComplexityTable, clip_metrics, foot_contacts
 from omnixtreme.motion.io import find_motion_files, fps_from_index, load_clip
 from omnixtreme.motion.kinematics import Kinematics, angular_velocity, linear_velocity
 from omnixtreme.motion.resample import resample_clip
 from omnixtreme.motion.validation import ValidationConfig
 from omnixtreme.robot import RobotConfig, load_robot
-from omnixtreme.utils.math import quat_make_continuous
+from omnixtreme.utils.math import quat_apply, quat_apply_inverse, quat_make_continuous
 
 
 @dataclass
@@ -124,8 +123,8 @@ class ClipProcessor:
         ids = self.body_ids
         soles = torch.stack([self.kin.sole_height(pos, quat, f) for f in self.robot.foot_bodies], dim=-1)
         offset = 0.0
+        floor = float(torch.quantile(soles.min(dim=-1).values, self.complexity_cfg.floor_percentile / 100.0))
         if self.ground:
-            floor = float(torch.quantile(soles.min(dim=-1).values, self.complexity_cfg.floor_percentile / 100.0))
             if abs(floor) > self.ground_tolerance:
                 offset = -floor
                 pos = pos.clone()
@@ -135,17 +134,25 @@ class ClipProcessor:
         foot_speed = linear_velocity(pos[:, feet], self.dt).norm(dim=-1)
         metrics = clip_metrics(traj.joint_pos, self.kin.center_of_mass(pos, quat), soles, foot_speed, self.dt,
                                self.complexity_cfg)
+        # how the stance feet sit: a sole pitched toe-down while on the floor (heel up) is a retargeting artefact
+        # (e.g. ankle pitch left at 0 under bent knees) that a robot standing flat cannot follow
+        toe = quat_apply(quat[:, feet], torch.tensor([1.0, 0.0, 0.0], dtype=quat.dtype, device=quat.device)
+                         .expand(quat.shape[0], len(feet), 3))
+        pitch = torch.rad2deg(torch.asin(toe[..., 2].clamp(-1.0, 1.0)))  # + toe up, - toe down
+        stance = foot_contacts(soles, foot_speed, self.complexity_cfg)
+        stance_pitch = float(pitch[stance].median()) if bool(stance.any()) else math.nan
         fields = [traj.joint_pos, linear_velocity(traj.joint_pos, self.dt), pos[:, ids], quat[:, ids],
                   linear_velocity(pos[:, ids], self.dt), angular_velocity(quat[:, ids], self.dt)]
         rows = torch.cat([f.reshape(traj.num_frames, -1) for f in fields], dim=1).to(torch.float32)
         return {"name": clip.name, "fps_source": float(clip.fps), "frames": rows.cpu(), "metrics": metrics,
-                "body_names": list(self.body_names), "ground_offset_m": offset}
+                "body_names": list(self.body_names), "ground_offset_m": offset, "floor_level_m": floor,
+                "stance_foot_pitch_deg": stance_pitch}
 
     def settings(self, checks: ValidationConfig) -> dict:
         """Everything besides the source bytes that changes a cache entry."""
         contact = {k: v for k, v in dataclasses.asdict(self.complexity_cfg).items() if k != "normalization"}
         return {"control_dt": self.dt, "checks": dataclasses.asdict(checks), "contact": contact,
-                "ground": [self.ground, self.ground_tolerance],
+                "ground": [self.ground, self.ground_tolerance, "v2"],  # v2: entries hold floor level and foot pitch
                 "bodies": self.body_names,
                 "feet": self.robot.foot_bodies, "joints": self.robot.joint_names,
                 "model": cache.model_fingerprint(self.model)}
@@ -173,6 +180,10 @@ class MotionLibrary:
         self.clip_fps_source = torch.tensor([e["fps_source"] for e in entries], dtype=torch.float32, device=device)
         self.clip_ground_offsets = torch.tensor([float(e.get("ground_offset_m", 0.0)) for e in entries])
         """(C,) vertical shift [m] grounding added to each clip (CPU; 0 where it was within tolerance or off)."""
+        self.clip_floor_levels = torch.tensor([float(e.get("floor_level_m", math.nan)) for e in entries])
+        """(C,) floor level of each clip as stored [m] (2nd percentile of the lower sole; 0 = on the floor)."""
+        self.clip_stance_foot_pitch = torch.tensor([float(e.get("stance_foot_pitch_deg", math.nan)) for e in entries])
+        """(C,) median pitch of the feet on the floor [deg]: - = toe down / heel up (a robot stands flat)."""
         frames = torch.cat([e["frames"] for e in entries]).to(device)
         # Derived per-frame column, computed once here on the library's device (the same float32 ops as the
         # env did on every reset): the root angular velocity in the root frame, so that a reset state

@@ -194,3 +194,34 @@ def test_grounding_leaves_clips_within_tolerance_bit_for_bit(robot, synthetic_di
     assert torch.equal(on.frames, off.frames) and not on.clip_ground_offsets.any()
     # the switch is part of the cache key: two entries per clip, neither served for the other
     assert off.load_stats.cache_hits == 0 and len(list(tmp_path.rglob("*.pt"))) == 2 * on.num_clips
+
+
+def test_floor_level_and_stance_foot_pitch_are_reported(robot):
+    """inspect's floor_cm / stance_pitch: a clip's floor level as stored, and how its stance feet are pitched
+    (ankle pitch left at 0 under bent knees gives heel-up stance feet a robot standing flat cannot follow)."""
+    import dataclasses
+
+    from omnixtreme.motion.synthetic import make_clip
+
+    stand = make_clip("stand", robot=robot, duration=2.0)
+    ankles = [robot.joint_names.index(f"{s}_ankle_pitch_joint") for s in ("left", "right")]
+    joints = stand.joint_pos.copy()
+    joints[:, ankles] += 0.25
+    tilted = dataclasses.replace(stand, name="tilted", joint_pos=joints)
+    lib = MotionLibrary.from_clips([stand, _shifted(stand, 0.04), tilted], robot, ground=True)
+    floors = lib.clip_floor_levels.tolist()
+    assert abs(floors[0]) < 0.005 and floors[1] == pytest.approx(floors[0] + 0.04, abs=1e-6)
+    pitch = lib.clip_stance_foot_pitch.tolist()
+    assert abs(pitch[0]) < 3.0 and pitch[1] == pytest.approx(pitch[0], abs=1e-3)
+    assert abs(pitch[2] - pitch[0]) == pytest.approx(14.3, abs=0.5)  # 0.25 rad of ankle pitch tilts the sole
+
+
+def test_inspect_prints_every_clip_with_floor_and_stance_pitch(synthetic_dir, capsys):
+    from omnixtreme.motion.inspect import main
+
+    main([str(synthetic_dir), "--no-cache"])
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].split()[-2:] == ["floor_cm", "stance_pitch"]
+    rows = {line.split()[0]: line.split() for line in out[1:7]}
+    assert sorted(rows) == ["hop", "squat", "stand", "step", "turn", "wave"]
+    assert all(abs(float(r[-2])) < 0.5 for r in rows.values())  # the synthetic clips stand on the floor
