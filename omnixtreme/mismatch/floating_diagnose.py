@@ -463,6 +463,14 @@ double stance hides from the one-tick torque map: its interval for a walking G1'
 while the replay fitted 0.055 rad at a training dBIC of -10018; armature is left to the torque-space screening).
 The price of the offset: on a standing leg a small offset mimics a static torque error, and it won the hip of a
 standing G1 with viscous friction b 2.7 (offset -1.1 mrad; a miss before as well, unclaimed)."""
+FALLBACK_MAX_JOINTS = 4
+"""Joints the replay fallback tries at most, in the screen's order: where the best candidate of the first
+FALLBACK_JOINTS joints fails the claim rules, the other fitted joint's best is tried, then each further screened
+joint is fitted and its best tried. Seed-31 standing case 5: the shoulder's 11.6-ms delay, screened 4th (497 vs 734,
+644, 603 on three stance-leg joints whose best candidates, 0.6-2 mrad encoder offsets, fail with held-out gains of
+0-19 %), is claimed as 9.7 ms (held-out gain 100 %). On the seed-33 standing recordings (tuning set) the extra tries
+claimed nothing on the 4 clean controls and the 3 misses (their tried candidates, all 0.3-22 mrad offsets, gain
+<= 7 %); each try costs one joint's fits (~6 s standing) and a twin floor, only where the earlier ones failed."""
 FALLBACK_JOINTS = 2
 """Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`). It ranks by the cost
 a first-order step removes, in floor units, which favours stance-leg joints whose start-estimate error a step can
@@ -548,7 +556,8 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). The candidates are ranked by their
     training replay BIC (per DOF, as every floating claim rule; a BIC of the 35 DOFs' pooled cost dilutes one
     joint's evidence ~35-fold: -1 for the seed-31 shoulder delay whose own joint's BIC was -83) and the best is
-    claimed only under the floating rules: training and held-out replay BIC both need it, it removes
+    claimed only under the floating rules (where it fails, the best candidate of each further joint is tried, up
+    to FALLBACK_MAX_JOINTS joints in the screen's order): training and held-out replay BIC both need it, it removes
     >= min_heldout_gain of its joint's held-out residual (above the floor, or `ratio_gain`), and its 95 % interval
     (held-out replay sandwich, clustered by window) excludes the null value.
 
@@ -569,21 +578,24 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     claimed = {c.joint for c in joint_claims}
     free = [j for j in range(len(names)) if j not in claimed]
     score = _screen_scores(rp, robot, lambda cl: effs(joint_claims + cl), cur, train, floor, free)
-    flagged = [free[k] for k in np.argsort(-score)[:FALLBACK_JOINTS] if score[k] > 0]
+    order = [free[k] for k in np.argsort(-score) if score[k] > 0][:FALLBACK_MAX_JOINTS]
     diag.notes.append("replay fallback: linear screen, training replay cost a first-order step removes (floor "
                       "units): " + ", ".join(f"{names[free[k]]} {score[k]:.0f}" for k in np.argsort(-score)[:4]))
-    if not flagged:
+    if not order:
         return [], []
     n = n_eff(len(train))
-    options, mine = [], []
-    for j in flagged:
+    less = None
+
+    def fit_joint(j):
+        """Every FALLBACK_EFFECTS effect fitted on joint j: [(training replay BIC, Claim)], best first."""
+        out = []
         for e in FALLBACK_EFFECTS:
             pname = LIBRARY[e].specs[0].name
             blo, bhi = make_effect(e, robot, [int(j)]).bounds()
             lo, hi = float(blo[0, j]), float(bhi[0, j])
             seen: dict = {}
 
-            def costs(v, e=e, j=j, pname=pname, seen=seen):
+            def costs(v, e=e, pname=pname, seen=seen):
                 v = float(v)
                 if v not in seen:
                     seen[v] = joint_costs(rp.run(effs(joint_claims + [Claim(e, int(j), {pname: v})]), train), floor)
@@ -599,23 +611,38 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
                                   options={"xatol": 1e-3 * (hi - lo), "maxiter": 10})
             v = float(sol.x) if sol.fun < vals[i] else float(grid[i])
             bic = float(n * np.sum(np.log(costs(v) / cur_costs)) + np.log(n))
-            options.append((bic, Claim(e, int(j), {pname: v})))
+            out.append((bic, Claim(e, int(j), {pname: v})))
             mine.append({"joint": names[j], "effect": e, "delta_bic": bic, "heldout_gain": float("nan"),
                          "params": {pname: v}, "chosen": False})
             diag.candidates.append(mine[-1])
+        return sorted(out, key=lambda o: o[0])
+
+    # the first FALLBACK_JOINTS joints are fitted together and their candidates ranked by training BIC; where the
+    # best fails the claim rules, the best candidate of each further joint is tried in turn (the next one fitted,
+    # the screen's next joint, only then), up to FALLBACK_MAX_JOINTS joints
+    options, mine = [], []
+    for j in order[:FALLBACK_JOINTS]:
+        options += fit_joint(j)
     options.sort(key=lambda o: o[0])
     if len(options) > 1 and options[1][0] - options[0][0] < cfg.ambiguity_bic:
         c, alt = options[0][1], options[1][1]
         diag.notes.append(f"replay fallback: {c.effect} on {names[c.joint]} and {alt.effect} on {names[alt.joint]} "
                           f"are hard to tell apart (training replay BIC {options[0][0]:.0f} vs {options[1][0]:.0f})")
-    bic, c = options[0]
-    if bic >= -cfg.delta_bic:
-        diag.notes.append(f"replay fallback: best candidate {c.effect} {c.params} on {names[c.joint]} not claimed "
-                          f"(training replay BIC {bic:.0f})")
-        return [], []
-    got = _fallback_claim(fp, rp, var, effs, joint_claims, c, rp.run(effs(joint_claims)), train, held, floor, cfg,
-                          diag, mine)
-    return got or ([], [])
+    queue = [o for k, o in enumerate(options) if o[1].joint not in {p[1].joint for p in options[:k]}]
+    pending = order[FALLBACK_JOINTS:]
+    while queue:
+        bic, c = queue.pop(0)
+        if bic >= -cfg.delta_bic:
+            diag.notes.append(f"replay fallback: best candidate {c.effect} {c.params} on {names[c.joint]} not "
+                              f"claimed (training replay BIC {bic:.0f})")
+        else:
+            less = rp.run(effs(joint_claims)) if less is None else less
+            got = _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor, cfg, diag, mine)
+            if got:
+                return got
+        if not queue and pending:
+            queue = fit_joint(pending.pop(0))[:1]
+    return [], []
 
 
 def _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor, cfg, diag, mine):

@@ -114,3 +114,34 @@ def test_linear_screen_ranks_the_mismatched_joint_first():
                            floor, joints)
     assert rec.joint_names[int(np.argmax(score))] == joint
     assert score.max() > 3 * np.sort(score)[-2]
+
+
+def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(monkeypatch):
+    """Where the best candidate of the first FALLBACK_JOINTS screened joints fails the claim rules, the best one of
+    the other fitted joint and then of each further screened joint is tried, in the screen's order, up to
+    FALLBACK_MAX_JOINTS joints (a standing shoulder's delay ranked 4th behind three stance-leg joints)."""
+    import omnixtreme.mismatch.floating_diagnose as fd
+
+    plant = Plant()
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=3.0), [], seed=7)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    ranking = [20, 3, 11, 25, 0]  # screen order; the last one is beyond FALLBACK_MAX_JOINTS
+    score = np.zeros(len(rec.joint_names))
+    score[ranking] = np.arange(len(ranking), 0, -1)
+    monkeypatch.setattr(fd, "_screen_scores", lambda *a, **k: score[a[-1]])
+    monkeypatch.setattr(fd, "FALLBACK_EFFECTS", ("kp_scale",))
+    monkeypatch.setattr(cfg, "delta_bic", -1e9)  # every candidate is significant enough to be tested
+    tried = []
+
+    def claim(fp, rp, var, effs, joint_claims, c, *args):
+        tried.append(c.joint)
+        return ([c], [-1.0]) if len(tried) == 3 else None
+
+    monkeypatch.setattr(fd, "_fallback_claim", claim)
+    claims, _ = fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag)
+    assert sorted(tried[:2]) == sorted(ranking[:2]) and tried[2] == ranking[2]
+    assert [c.joint for c in claims] == [ranking[2]]
+    tried.clear()
+    monkeypatch.setattr(fd, "_fallback_claim", lambda *a: tried.append(a[5].joint))
+    assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
+    assert tried[2:] == ranking[2:fd.FALLBACK_MAX_JOINTS] and len(tried) == fd.FALLBACK_MAX_JOINTS
