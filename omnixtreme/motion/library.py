@@ -9,8 +9,7 @@ Grounding (`ground=True`; training turns it on through train.yaml's `ground_moti
 ../shared/motions stand 2-8 cm above the floor, walk__gmt_walk_stand 2 cm below it). A robot on the floor cannot
 follow that offset, so it stays in every body's z error (BeyondMimic's relative body positions keep the
 reference z) and in the anchor-height reward and termination. Each clip is shifted vertically by one constant so
-that its floor level (the `floor_percentile` of the lower sole height, the complexity metrics' definition) is at
-z = 0; clips already within `ground_tolerance` of it are left bit-for-bit as they are. The shift is kept in
+that its stance level (`stance_level`: the median lower sole height over the frames near the floor) is at z = 0; clips already within `ground_tolerance` of it are left bit-for-bit as they are. The shift is kept in
 `clip_ground_offsets`.
 """
 
@@ -93,6 +92,15 @@ def frame_layout(num_joints: int, num_bodies: int) -> dict[str, tuple[slice, tup
     return layout
 
 
+def stance_level(soles: torch.Tensor, cfg: ComplexityConfig) -> float:
+    """Height [m] the clip's feet stand at: the median lower sole over the frames within `contact_height` of its
+    `floor_percentile` (the complexity metrics' floor). Not that percentile itself: a clip that stands on the
+    floor and dips a toe 3.5 cm into it now and then (dance__gmt_dance_waltz) would be lifted 3.5 cm."""
+    lowest = soles.min(dim=-1).values
+    low = torch.quantile(lowest, cfg.floor_percentile / 100.0)
+    return float(lowest[lowest <= low + cfg.contact_height].median())
+
+
 class ClipProcessor:
     """Resample -> FK -> velocities -> complexity metrics -> packed fp32 rows, for one robot and settings."""
 
@@ -123,7 +131,7 @@ class ClipProcessor:
         ids = self.body_ids
         soles = torch.stack([self.kin.sole_height(pos, quat, f) for f in self.robot.foot_bodies], dim=-1)
         offset = 0.0
-        floor = float(torch.quantile(soles.min(dim=-1).values, self.complexity_cfg.floor_percentile / 100.0))
+        floor = stance_level(soles, self.complexity_cfg)
         if self.ground:
             if abs(floor) > self.ground_tolerance:
                 offset = -floor
@@ -152,7 +160,7 @@ class ClipProcessor:
         """Everything besides the source bytes that changes a cache entry."""
         contact = {k: v for k, v in dataclasses.asdict(self.complexity_cfg).items() if k != "normalization"}
         return {"control_dt": self.dt, "checks": dataclasses.asdict(checks), "contact": contact,
-                "ground": [self.ground, self.ground_tolerance, "v2"],  # v2: entries hold floor level and foot pitch
+                "ground": [self.ground, self.ground_tolerance, "v3"],  # v3: stance_level (v2 shifted by the 2 % sole)
                 "bodies": self.body_names,
                 "feet": self.robot.foot_bodies, "joints": self.robot.joint_names,
                 "model": cache.model_fingerprint(self.model)}
@@ -181,7 +189,7 @@ class MotionLibrary:
         self.clip_ground_offsets = torch.tensor([float(e.get("ground_offset_m", 0.0)) for e in entries])
         """(C,) vertical shift [m] grounding added to each clip (CPU; 0 where it was within tolerance or off)."""
         self.clip_floor_levels = torch.tensor([float(e.get("floor_level_m", math.nan)) for e in entries])
-        """(C,) floor level of each clip as stored [m] (2nd percentile of the lower sole; 0 = on the floor)."""
+        """(C,) stance level of each clip as stored [m] (`stance_level`; 0 = its feet stand on the floor)."""
         self.clip_stance_foot_pitch = torch.tensor([float(e.get("stance_foot_pitch_deg", math.nan)) for e in entries])
         """(C,) median pitch of the feet on the floor [deg]: - = toe down / heel up (a robot stands flat)."""
         frames = torch.cat([e["frames"] for e in entries]).to(device)

@@ -225,3 +225,22 @@ def test_inspect_prints_every_clip_with_floor_and_stance_pitch(synthetic_dir, ca
     rows = {line.split()[0]: line.split() for line in out[1:7]}
     assert sorted(rows) == ["hop", "squat", "stand", "step", "turn", "wave"]
     assert all(abs(float(r[-2])) < 0.5 for r in rows.values())  # the synthetic clips stand on the floor
+
+
+def test_stance_level_ignores_brief_dips_and_flight():
+    """A clip on the floor whose toe dips 3.5 cm in a tenth of its frames stays put (its 2 % sole would lift it
+    3.5 cm: dance__gmt_dance_waltz); one standing 2.3 cm in the floor throughout is lifted by 2.3 cm; flight
+    frames (a jump) do not raise the level."""
+    from omnixtreme.motion.complexity import ComplexityConfig
+    from omnixtreme.motion.library import stance_level
+
+    cfg = ComplexityConfig()
+    t = torch.arange(200, dtype=torch.float64)
+    on_floor = torch.stack([0.001 * torch.sin(t), 0.05 + 0.001 * torch.cos(t)], dim=-1)
+    dipping = on_floor.clone()
+    dipping[::10, 0] = -0.035
+    assert abs(stance_level(dipping, cfg)) < 0.002
+    assert stance_level(on_floor - 0.023, cfg) == pytest.approx(-0.023, abs=0.002)
+    jumping = on_floor.clone()
+    jumping[50:120] += 0.3
+    assert abs(stance_level(jumping, cfg)) < 0.002
