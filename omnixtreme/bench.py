@@ -104,7 +104,7 @@ def env_benchmark(cfg: DictConfig, num_worlds: int, env_graph: bool = True) -> d
         "raw_physics_steps_per_s": raw["physics_steps_per_s"],
         "raw_physics_env_steps_per_s_equiv": raw["env_steps_per_s_equiv"],
         "env_vs_raw": (num_worlds * cfg.steps / elapsed) / raw["env_steps_per_s_equiv"],
-        "observation_groups": list(env.obs_layouts),
+        "observation_groups": list(env.cfg.observations.groups),  # computed each step (obs_layouts lists all four)
         "env_step_graph": env.step_graph_captured,
         "compiled_terms": bool(cfg.compile),
         "cuda_graph_sim_step": bool(env.sim.graphs_captured["step"]),
