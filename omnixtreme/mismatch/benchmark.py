@@ -370,7 +370,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
     per-joint effects and clean controls, diagnosed blind; scored like the gantry cases (joints right = no
     joints claimed and, for mass_offset, the right body). A policy-driven case whose recorded run fell
     (pelvis below MIN_PELVIS_HEIGHT) is reported (`policy_run`, summary `runs_fell`) and left out of the scores."""
-    from omnixtreme.mismatch.floating import FloatingExcitation
+    from omnixtreme.mismatch.floating import REPLAY_THREADS, FloatingExcitation
 
     out = Path(out)
     plant = Plant()
@@ -494,7 +494,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                       "median_param_rel_error": (float(np.median(e)) if (e := [r["param_rel_error"] for r in eff
                                                  if r["concealed"] == k and "param_rel_error" in r]) else None)}
                   for k in FLOATING_EFFECTS if any(r["concealed"] == k for r in eff)}
-    result = {"command": command, "device": "CPU, 2 cores (shared), classic MuJoCo, 1 thread",
+    device = f"CPU, 2 cores (shared), classic MuJoCo, replay on {REPLAY_THREADS} threads"
+    result = {"command": command, "device": device,
               "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
               "per_effect": per_effect, "cases": rows,
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
