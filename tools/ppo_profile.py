@@ -9,7 +9,9 @@ group), runs a few warm-up iterations, then:
 2. `phases`: the same iterations with every phase bracketed by a device synchronize (exclusive times: they
    add up to the iteration, but overlap between host and GPU is lost, so their sum is above `plain`);
 3. `update_profile` (CUDA only): torch.profiler over one `alg.update()`: device-to-host copies / synchronizes
-   (each one idles the GPU while Python launches the next kernels), GPU-busy share and the top kernels.
+   (each one idles the GPU while Python launches the next kernels), GPU-busy share and the top kernels;
+4. `update_ops` (any device): the aten ops one `alg.update()` dispatches (tools/env_ops.py's counter), per
+   mini-batch and by name. Launch-bound on a GPU, the update's host time follows this count.
 
     python tools/ppo_profile.py --device cuda --worlds 8192 --motion shared_motions --out $OUT/ppo_profile.json
     python tools/ppo_profile.py --device cpu --worlds 16 --iterations 1 --warmup 1 stage.size=tiny  # plumbing
@@ -136,6 +138,22 @@ def update_profile(runner, device: torch.device, top: int = 12) -> dict:
             "top_kernels_us": {e.key[:120]: float(getattr(e, "self_device_time_total", 0.0)) for e in kernels[:top]}}
 
 
+def update_ops(runner, top: int = 15) -> dict:
+    """Aten ops of one PPO update (kernels only: views, allocations and metadata calls do not launch one)."""
+    from env_ops import OpCounter
+
+    runner.alg.compute_returns(runner.env.get_observations().to(runner.device))
+    counter = OpCounter()
+    counter.enabled = True
+    with counter, counter.phase("update"):
+        runner.alg.update()
+    names = counter.names["update"]
+    kernels = sum(names.values())
+    mini_batches = runner.alg.num_learning_epochs * runner.alg.num_mini_batches
+    return {"algorithm": type(runner.alg).__name__, "mini_batches": mini_batches, "kernel_ops": kernels,
+            "kernel_ops_per_mini_batch": kernels / mini_batches, "top_ops": dict(names.most_common(top))}
+
+
 def run(device: str, worlds: int, motion: str, overrides: list[str], iterations: int = 5, warmup: int = 3) -> dict:
     """The profile as a dict (module docstring: plain / phases / update_profile)."""
     log_dir = tempfile.mkdtemp(prefix="ppo_profile_")
@@ -166,6 +184,8 @@ def run(device: str, worlds: int, motion: str, overrides: list[str], iterations:
            "phases_sum_s": sum(phases.values())}
     if dev.type == "cuda":
         out["update_profile"] = update_profile(runner, dev)
+    learn(runner, 1)  # a fresh rollout in the storage (update() clears it)
+    out["update_ops"] = update_ops(runner)
     return out
 
 

@@ -25,3 +25,6 @@ def test_profile_times_every_phase_of_the_iteration():
     assert phases["env.step"] + phases["alg.update"] < res["phases_sum_s"]
     # log to log holds rsl-rl's collect + learn clocks of the same iteration (and the logging after them)
     assert res["plain"]["wall_env_steps_per_s"][0] <= res["plain"]["ppo_env_steps_per_s"][0] * 1.05
+    ops = res["update_ops"]  # 5 epochs x 2 mini-batches, each a forward, a backward and an optimizer step
+    assert ops["algorithm"] == "SyncFreePPO" and ops["mini_batches"] == 10
+    assert 50 < ops["kernel_ops_per_mini_batch"] < 1000 and ops["top_ops"]["bmm"] >= 10 * 4
