@@ -5,12 +5,13 @@ Every clip is resampled to the control rate, run through torch FK once, and pack
 plus the root angular velocity in the root frame (3, derived at load: the reset state is one column gather).
 `get()` is then a single row gather (one kernel) plus free reshapes. Processed clips are cached on disk.
 
-Grounding (`ground=True`; training turns it on through train.yaml's `ground_motion`): retargeted clips often float or sink as a whole (the ASAP clips of
-../shared/motions stand 2-8 cm above the floor, walk__gmt_walk_stand 2 cm below it). A robot on the floor cannot
-follow that offset, so it stays in every body's z error (BeyondMimic's relative body positions keep the
-reference z) and in the anchor-height reward and termination. Each clip is shifted vertically by one constant so
-that its stance level (`stance_level`: the median lower sole height over the frames near the floor) is at z = 0; clips already within `ground_tolerance` of it are left bit-for-bit as they are. The shift is kept in
-`clip_ground_offsets`.
+Grounding (`ground=True`; training turns it on through train.yaml's `ground_motion`): retargeted clips often
+float or sink as a whole (in ../shared/motions several ASAP clips stand 2-3.3 cm above the floor,
+walk__gmt_walk_stand 2.3 cm below it). A robot on the floor cannot follow that offset, so it stays in every body's
+z error (BeyondMimic's relative body positions keep the reference z) and in the anchor-height reward and
+termination. Each clip is shifted vertically by one constant so that its stance level (`stance_level`: the median
+lower sole height over the frames near the floor) is at z = 0; clips already within `ground_tolerance` of it are
+left bit-for-bit as they are. The shift is kept in `clip_ground_offsets`.
 """
 
 from __future__ import annotations
@@ -132,12 +133,11 @@ class ClipProcessor:
         soles = torch.stack([self.kin.sole_height(pos, quat, f) for f in self.robot.foot_bodies], dim=-1)
         offset = 0.0
         floor = stance_level(soles, self.complexity_cfg)
-        if self.ground:
-            if abs(floor) > self.ground_tolerance:
-                offset = -floor
-                pos = pos.clone()
-                pos[..., 2] += offset
-                soles = soles + offset
+        if self.ground and abs(floor) > self.ground_tolerance:
+            offset = -floor
+            pos = pos.clone()
+            pos[..., 2] += offset
+            soles = soles + offset
         feet = self.kin.body_ids(self.robot.foot_bodies)
         foot_speed = linear_velocity(pos[:, feet], self.dt).norm(dim=-1)
         metrics = clip_metrics(traj.joint_pos, self.kin.center_of_mass(pos, quat), soles, foot_speed, self.dt,
