@@ -171,7 +171,7 @@ class MotionConfig:
     """Shift each clip vertically so its feet stand on the floor (retargeted clips float or sink by cm);
     train.yaml turns it on (`ground_motion`), saved configs without the key keep the clips as stored."""
     ground_tolerance: float = 0.005
-    """Clips whose floor level is within this of z = 0 [m] are left as they are."""
+    """Clips whose stance level is within this of z = 0 [m] are left as they are."""
 
 
 @dataclass
