@@ -45,5 +45,8 @@ def validate_common(cfg: DictConfig) -> None:
     sim = cfg.get("sim", {})
     if sim.get("physics_dt", 0.005) <= 0 or int(sim.get("decimation", 4)) < 1:
         raise ConfigError(f"sim: physics_dt must be > 0 and decimation >= 1, got {dict(sim)}")
+    ground = cfg.get("ground_motion")
+    if ground is not None and not isinstance(ground, bool):  # null: eval's "as the policy was trained"
+        raise ConfigError(f"ground_motion: must be true or false, got {ground!r}")
     if cfg.get("motion") is not None:
         resolve_motion_path(str(cfg.motion))

@@ -73,6 +73,7 @@ def test_bad_configs_get_one_clear_error(tmp_path):
         (["motion=nowhere/clip.csv"], "motion: 'nowhere/clip.csv' does not exist"),
         (["device=tpu"], "device: 'tpu'"),
         (["matmul_precision=fast"], "matmul_precision: 'fast'"),
+        (["ground_motion=yes"], "ground_motion: must be true or false, got 'yes'"),
     ]:
         result = train(*args, f"output_root={tmp_path}", cwd=root)
         assert result.returncode == 2, (args, result.stderr[-2000:])

@@ -27,13 +27,6 @@ def _is_expert_folder(path: Path) -> bool:
     return path.is_dir() and any(path.glob("*.safetensors")) and not any(path.glob("*.pt"))
 
 
-def _optional_bool(cfg: DictConfig, key: str) -> bool | None:
-    value = cfg.get(key)
-    if value is not None and not isinstance(value, bool):
-        raise ConfigError(f"{key}: must be true, false or null, got {value!r}")
-    return value
-
-
 def run_eval(cfg: DictConfig) -> dict:
     from omnixtreme.eval.runner import EvalSettings, evaluate, evaluate_experts, own_motion, write_report
     from omnixtreme.policies import load_policy
@@ -56,7 +49,7 @@ def run_eval(cfg: DictConfig) -> dict:
                             terminations=bool(cfg.terminations), seed=int(cfg.seed), device=str(cfg.device),
                             max_worlds=int(cfg.max_worlds),
                             exbody2_metrics=bool(cfg.get("exbody2_metrics", False)),
-                            ground_motion=_optional_bool(cfg, "ground_motion"))
+                            ground_motion=cfg.get("ground_motion"))  # checked by validate_common
     if _is_expert_folder(checkpoint):
         if motion is not None or cfg.video:
             raise ConfigError(f"checkpoint: '{checkpoint}' is a folder of experts, each evaluated on its own clip; "

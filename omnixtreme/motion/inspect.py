@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> None:
               f"{float(lib.clip_durations[c]):6.2f}  " + " ".join(f"{row[m]:9.3f}" for m in METRICS)
               + f" {row['score']:6.3f} {100 * float(lib.clip_floor_levels[c]):8.1f}"
               f" {float(lib.clip_stance_foot_pitch[c]):12.1f}")
-    print("floor_cm: the clip's floor level as stored (training grounds clips off by more than 0.5 cm); stance_pitch:"
+    print("floor_cm: the clip's stance level as stored (training grounds clips off by more than 0.5 cm); stance_pitch:"
           " median pitch of the feet on the floor [deg], below about -8 the clip stands heel-up (not trackable flat)")
     stats = lib.load_stats
     print(f"\n{lib}\n{lib.bytes_per_clip_second:.0f} bytes per clip-second; load {stats.seconds:.2f} s "

@@ -109,10 +109,11 @@ def inherit_grounding(cfg, trained: dict[str, bool], what: str) -> bool:
         on = sorted(name for name, g in trained.items() if g)
         raise ConfigError(f"{what}: mixed clip grounding (ground_motion true for {', '.join(on)}, false for the "
                           "rest); train them alike")
-    value = values.pop() if values else bool(cfg.get("ground_motion", False))
-    if cfg.get("ground_motion") is not None and bool(cfg.get("ground_motion")) != value:
+    asked = cfg.get("ground_motion")
+    value = values.pop() if values else bool(asked)
+    if asked is not None and bool(asked) != value:
         print(f"[{what}] ground_motion={str(value).lower()}: as the {what} were trained (the run asked for "
-              f"{str(bool(cfg.get('ground_motion'))).lower()})", flush=True)
+              f"{str(bool(asked)).lower()})", flush=True)
     from omegaconf import open_dict
 
     with open_dict(cfg):

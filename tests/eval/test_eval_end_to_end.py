@@ -102,7 +102,9 @@ def test_bad_inputs_get_one_clear_error(expert_run, tmp_path):
     assert r.returncode == 2 and "motion: 'nowhere/clip.csv' does not exist" in r.stderr, r.stderr[-2000:]
     r = eval_cli(f"checkpoint={expert_run}", f"motion={SQUAT}", "num_rollouts=0", f"out={tmp_path / 'c'}")
     assert r.returncode == 2 and "num_rollouts: must be a positive integer" in r.stderr, r.stderr[-2000:]
-    for name in ("a", "b", "c"):
+    r = eval_cli(f"checkpoint={expert_run}", f"motion={SQUAT}", "ground_motion=2", f"out={tmp_path / 'd'}")
+    assert r.returncode == 2 and "ground_motion: must be true or false, got 2" in r.stderr, r.stderr[-2000:]
+    for name in ("a", "b", "c", "d"):
         assert not (tmp_path / name / "eval.json").exists()
 
 
