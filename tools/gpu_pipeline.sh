@@ -33,6 +33,11 @@ export PYTHONPATH=/tmp/site:$PWD WARP_CACHE_PATH=/tmp/warp-cache PYTHONUNBUFFERE
 # Warp's kernel cache from an earlier machine (compiling the kernels costs ~90 s of every fresh machine): carry
 # .gpuD/warp_cache.tgz (saved into $OUT below when small enough to come back) with the first pipeline call
 if [ -f .gpuD/warp_cache.tgz ] && [ ! -d /tmp/warp-cache ]; then tar xzf .gpuD/warp_cache.tgz -C /tmp; fi
+# PRETEST=1: the CUDA-graph PPO update's GPU test before the phase (a wrong replay would spoil a training call)
+if [ "${PRETEST:-0}" = 1 ]; then
+  PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/algorithms/test_ppo_cuda_graph.py 2>&1 \
+    | tail -5 | tee "$OUT/pretest.txt"
+fi
 CLIPS=${CLIPS:-"walk__gmt_walk_stand dance__J_ShortDance16_JazzWalk dance__gmt_dance_waltz jump__asap_jump_forward_level1
   jump__asap_side_jump_level2 martial__asap_kick_level1 martial__asap_kick_level3 martial__M_ShortMove12"}
 train() { python3 -m omnixtreme.train device=$DEVICE "$@"; }
@@ -177,7 +182,7 @@ ppo_profile)
 bench)
   # BENCH_VARIANTS / TESTS=0 / PROFILE=0: a shorter call when device time is short
   [ "${TESTS:-1}" = 0 ] || PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
-    tests/envs/test_graphed_step.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
+    tests/envs/test_graphed_step.py tests/algorithms/test_ppo_cuda_graph.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
   # compile off / on and the expert stage's observation groups, in one call; most wanted first (a call cut by its
   # time limit still returns what is in $OUT). ';'-separated override sets. +observations.groups=[policy,critic]: the env as the expert stage (and mjlab's
   # tracking task) runs it, without the distillation student's 1504-D history group the default env also computes

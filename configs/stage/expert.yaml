@@ -10,6 +10,7 @@ policy_hidden_dims: [512, 256, 128]
 critic_hidden_dims: [512, 256, 128]
 activation: elu
 sync_free_update: true    # omnixtreme/algorithms/ppo.py: rsl-rl's PPO update without host reads per mini-batch; false = rsl-rl's own
+cuda_graph_update: true   # SyncFreePPO on CUDA: each PPO mini-batch step replayed as one captured CUDA graph
 torch_compile_mode: null  # rsl-rl's torch.compile of actor and critic ("default" | "max-autotune-no-cudagraphs"); null = eager
 init_noise_std: 0.5       # BeyondMimic: 1.0. On an H100, 8 batched experts at 1.0 learned to end episodes (mean
                           # length 20 -> 6 steps in 2 min: the action-rate penalty of std-1 noise outweighs tracking);

@@ -14,6 +14,7 @@ stage:
   critic_hidden_dims: [512, 256, 128]
   activation: elu
   sync_free_update: true    # omnixtreme/algorithms/ppo.py: rsl-rl's PPO update without host reads per mini-batch; false = rsl-rl's own
+  cuda_graph_update: true   # SyncFreePPO on CUDA: each PPO mini-batch step replayed as one captured CUDA graph
   init_noise_std: 0.05     # residual exploration std (actions are offsets on top of the base)
   output_init_std: 1.0e-3  # std of the actor's output-layer weights at init (bias 0): a_res ~ 0
   # ablation switches (OmniXtreme Tab. IV)

@@ -10,6 +10,7 @@ policy_hidden_dims: [512, 256, 128]
 critic_hidden_dims: [512, 256, 128]
 activation: elu
 sync_free_update: true    # omnixtreme/algorithms/ppo.py: rsl-rl's PPO update without host reads per mini-batch; false = rsl-rl's own
+cuda_graph_update: true   # SyncFreePPO on CUDA: each PPO mini-batch step replayed as one captured CUDA graph
 init_noise_std: 0.5       # as the experts (configs/stage/expert.yaml): std 1.0 learned to end episodes on the H100
 ppo:
   clip_param: 0.2

@@ -159,14 +159,13 @@ class BatchedMLPModel(MLPModel):
         return state
 
 
-def expert_major_mini_batches(storage, num_experts: int):
-    """A `mini_batch_generator` for rsl-rl's RolloutStorage whose mini-batches are expert-stratified and
-    expert-major: each holds the same number of samples of every expert, grouped by expert in expert order
-    (what `BatchedMLP.expert_major` needs). Worlds must be E equal consecutive groups (clip_assignment
-    "groups" with num_envs % E == 0). As rsl-rl's generator: one shuffle per update, reused by every epoch;
-    the shuffle is within each expert's samples (so every mini-batch has B / E of each, not ~B / E)."""
-    from rsl_rl.storage import RolloutStorage
-
+def expert_major_indices(storage, num_experts: int):
+    """Mini-batch indices (into the flattened (step, world) samples of rsl-rl's RolloutStorage) that are
+    expert-stratified and expert-major: each mini-batch holds the same number of samples of every expert,
+    grouped by expert in expert order (what `BatchedMLP.expert_major` needs). Worlds must be E equal
+    consecutive groups (clip_assignment "groups" with num_envs % E == 0). As rsl-rl's generator: one shuffle
+    per update, reused by every epoch; the shuffle is within each expert's samples (so every mini-batch has
+    B / E of each, not ~B / E)."""
     num_steps, num_envs = storage.num_transitions_per_env, storage.num_envs
     if num_envs % num_experts:
         raise ValueError(f"expert-major mini-batches need num_envs ({num_envs}) divisible by {num_experts}")
@@ -180,18 +179,31 @@ def expert_major_mini_batches(storage, num_experts: int):
         j = torch.rand(num_experts, per_expert, device=device).argsort(dim=1)[:, :chunk * num_mini_batches]
         experts = torch.arange(num_experts, device=device).unsqueeze(1)
         flat = (j // group) * num_envs + experts * group + j % group            # (E, M * chunk)
+        for _ in range(num_epochs):
+            for i in range(num_mini_batches):
+                yield flat[:, i * chunk:(i + 1) * chunk].reshape(-1)
+
+    return generator
+
+
+def expert_major_mini_batches(storage, num_experts: int):
+    """A `mini_batch_generator` for rsl-rl's RolloutStorage yielding the batches of `expert_major_indices`
+    (rsl-rl's own PPO update iterates over batches; SyncFreePPO takes the indices)."""
+    from rsl_rl.storage import RolloutStorage
+
+    indices = expert_major_indices(storage, num_experts)
+
+    def generator(num_mini_batches: int, num_epochs: int = 8):
         observations = storage.observations.flatten(0, 1)
         actions, values = storage.actions.flatten(0, 1), storage.values.flatten(0, 1)
         returns, advantages = storage.returns.flatten(0, 1), storage.advantages.flatten(0, 1)
         old_log_prob = storage.actions_log_prob.flatten(0, 1)
         old_params = tuple(p.flatten(0, 1) for p in storage.distribution_params)
-        for _ in range(num_epochs):
-            for i in range(num_mini_batches):
-                idx = flat[:, i * chunk:(i + 1) * chunk].reshape(-1)
-                yield RolloutStorage.Batch(
-                    observations=observations[idx], actions=actions[idx], values=values[idx],
-                    advantages=advantages[idx], returns=returns[idx], old_actions_log_prob=old_log_prob[idx],
-                    old_distribution_params=tuple(p[idx] for p in old_params))
+        for idx in indices(num_mini_batches, num_epochs):
+            yield RolloutStorage.Batch(
+                observations=observations[idx], actions=actions[idx], values=values[idx],
+                advantages=advantages[idx], returns=returns[idx], old_actions_log_prob=old_log_prob[idx],
+                old_distribution_params=tuple(p[idx] for p in old_params))
 
     return generator
 
@@ -210,4 +222,5 @@ def use_expert_major_layout(runner, num_experts: int) -> bool:
     for model in (runner.alg.actor, runner.alg.critic):
         model.mlp.expert_major = True
     storage.mini_batch_generator = expert_major_mini_batches(storage, num_experts)
+    storage.mini_batch_indices = expert_major_indices(storage, num_experts)  # read by SyncFreePPO
     return True

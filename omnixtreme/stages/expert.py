@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from omnixtreme import distributed
-from omnixtreme.algorithms.ppo import algorithm_class_name
+from omnixtreme.algorithms.ppo import algorithm_config
 from omnixtreme.config import ConfigError, resolve_motion_path
 from omnixtreme.policies.base import numbered_checkpoints
 from omnixtreme.stages.history import TrainingHistory
@@ -60,7 +60,7 @@ def runner_config(stage: DictConfig, num_experts: int = 1) -> dict:
         "save_interval": int(stage.save_interval),
         # ExBody2's teacher (stage=teacher) reads the privileged `teacher` group for both.
         "obs_groups": {"actor": [stage.get("actor_group", "policy")], "critic": [stage.get("critic_group", "critic")]},
-        "algorithm": {"class_name": algorithm_class_name(stage), **ppo},
+        "algorithm": algorithm_config(stage, ppo),
         "actor": mlp(stage.policy_hidden_dims, stochastic=True),
         "critic": mlp(stage.critic_hidden_dims, stochastic=False),
         "logger": "tensorboard",

@@ -30,7 +30,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from omnixtreme import distributed
-from omnixtreme.algorithms.ppo import algorithm_class_name
+from omnixtreme.algorithms.ppo import algorithm_config
 from omnixtreme.config import PROJECT_ROOT, ConfigError
 from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
 from omnixtreme.stages.distill_utils import check_lookahead, inherit_grounding
@@ -80,7 +80,7 @@ def runner_config(st: DictConfig) -> dict:
     return {
         "num_steps_per_env": int(st.num_steps_per_env), "save_interval": int(st.save_interval),
         "obs_groups": {"actor": ["residual"], "critic": ["critic"]},
-        "algorithm": {"class_name": algorithm_class_name(st), **OmegaConf.to_container(st.ppo, resolve=True)},
+        "algorithm": algorithm_config(st, OmegaConf.to_container(st.ppo, resolve=True)),
         "actor": {"class_name": "MLPModel", "hidden_dims": actor_dims, "activation": st.activation,
                   "obs_normalization": True,
                   "distribution_cfg": {"class_name": "omnixtreme.policies.distributions:SyncFreeGaussian",

@@ -113,3 +113,20 @@ def test_compile_modes_that_break_rsl_rl_are_a_config_error():
         expert.runner_config(stage)
     stage.torch_compile_mode = "default"
     assert expert.runner_config(stage)["torch_compile_mode"] == "default"
+
+
+def test_cuda_graph_update_is_configured_per_stage_and_only_on_cuda():
+    from omegaconf import OmegaConf
+
+    from omnixtreme.algorithms.ppo import algorithm_config
+
+    stage = OmegaConf.create({"sync_free_update": True})
+    assert algorithm_config(stage, {"clip_param": 0.2})["cuda_graph_update"] is True
+    assert algorithm_config(stage, {}, graph_default=False)["cuda_graph_update"] is False
+    stage.cuda_graph_update = False
+    assert algorithm_config(stage, {})["cuda_graph_update"] is False
+    stage.sync_free_update = False  # rsl-rl's PPO takes no such argument
+    assert algorithm_config(stage, {"clip_param": 0.2}) == {"class_name": "PPO", "clip_param": 0.2}
+    alg = filled_algorithm(SyncFreePPO, 1e-2, cuda_graph_update=True)
+    assert alg.sync_free and not alg.graph_update  # CPU: the eager host-free update
+    assert set(alg.update()) == {"value", "surrogate", "entropy"}
