@@ -88,14 +88,15 @@ def noise_floor(plant: Plant, rec: Recording, window_s: float, effects=(), noise
     return floors[0], floors[1], {"q_std": np.sqrt(var[0]).copy(), "qd_std": np.sqrt(var[1]).copy()}
 
 
-def classic_fingerprints(rec: Recording, res: ReplayResult) -> dict:
+def classic_fingerprints(rec: Recording, res: ReplayResult, starts: np.ndarray | None = None) -> dict:
     """Per joint, the textbook signatures of the baseline residual (cheap, model-free):
 
     lag_ticks / lag_corr: the shift (in ticks, + = measured lags the nominal prediction) that maximises the
     cross-correlation of measured and predicted velocity (delay, lag-like effects); regression of the
     velocity residual on [sign(qd), qd, qdd] (coulomb, viscous, inertia signatures) as coefficients and the
     share of variance each explains; near_saturation: share of the squared q-residual on ticks where the
-    nominal PD torque exceeds 80 % of the largest one the recording commands.
+    nominal PD torque exceeds 80 % of the largest one the recording commands. `starts`: the windows' start
+    ticks (None: back to back from tick 0).
     """
     W = res.q_meas.shape[1]
     qd_m, qd_p, r = res.qd_meas, res.qd_pred, res.res_qd
@@ -124,16 +125,16 @@ def classic_fingerprints(rec: Recording, res: ReplayResult) -> dict:
         for i, key in enumerate(("r2_sign", "r2_qd", "r2_qdd")):
             xi = X[:, i]
             out[key][j] = float((xi @ y) ** 2 / ((xi @ xi + 1e-30) * tot))
-    out["near_saturation"] = _near_saturation(rec, res)
+    out["near_saturation"] = _near_saturation(rec, res, starts)
     return {k: v.tolist() for k, v in out.items()}
 
 
-def _near_saturation(rec: Recording, res: ReplayResult) -> np.ndarray:
+def _near_saturation(rec: Recording, res: ReplayResult, starts: np.ndarray | None = None) -> np.ndarray:
     T = rec.num_ticks
     tau = np.abs(rec.kp * (rec.q_target - rec.q) - rec.kd * rec.qd)
     hot = tau > 0.8 * tau.max(0, keepdims=True)
     W = res.q_meas.shape[1]
-    starts = np.arange(0, T - W, W)[: res.q_meas.shape[0]]
+    starts = np.arange(0, T - W, W)[: res.q_meas.shape[0]] if starts is None else starts
     idx = starts[:, None] + np.arange(1, W + 1)[None]
     e2 = res.res_q ** 2
     return (e2 * hot[idx]).sum((0, 1)) / (e2.sum((0, 1)) + 1e-30)

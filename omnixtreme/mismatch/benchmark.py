@@ -514,13 +514,19 @@ FLOATING_GOALS = {"effect_named": ">= 0.9", "joints_right": ">= 0.9", "median_pa
                   "false_alarms": "<= 0.1", "truth_in_95ci": "~0.95"}
 
 
+DOCS_RECORDING_S = 12.0
+"""Recording length of the floating benchmarks the docs report; a run of another length gets its own files."""
+
+
 def write_floating_docs(result: dict, docs: Path | None = None) -> None:
     """docs/results/mismatch_floating.json + .md from one floating benchmark result (only what it measured);
-    a policy-driven run goes to mismatch_policy.json + .md."""
+    a policy-driven run goes to mismatch_policy.json + .md; recordings other than DOCS_RECORDING_S long add
+    their length to the name (mismatch_floating_60s.json)."""
     docs = docs or PROJECT_ROOT / "docs" / "results"
     docs.mkdir(parents=True, exist_ok=True)
     policy = isinstance(result.get("excitation"), dict)
-    name = "mismatch_policy" if policy else "mismatch_floating"
+    name = ("mismatch_policy" if policy else "mismatch_floating") + (
+        "" if result["recording_s"] == DOCS_RECORDING_S else f"_{result['recording_s']:g}s")
     (docs / f"{name}.json").write_text(json.dumps(result, indent=2))
     fmt = lambda x: "" if isinstance(x, list) else ("" if x is None else f"{x:.3g}")  # noqa: E731
     what = (f"the G1 on the floor tracking `{Path(result['excitation']['motion']).stem}` under the expert "

@@ -63,6 +63,10 @@ class DiagnoseConfig:
     floating_window_s: float = 0.4
     """Multiple-shooting window of floating-base recordings [s]: open loop, a standing humanoid topples with a
     time constant of ~0.25 s, so longer windows measure how start-state noise grows, not the model."""
+    floating_max_windows: int | None = 32
+    """A floating recording with more replay windows is diagnosed on this many, spread evenly over it, and the
+    ticks inside them (32 x 0.4 s = 12.8 s of data; None: all): every fit and test replays them, so the runtime
+    stays near that of a 12-s recording (a 60-s one read whole took 452 s on 2 cores, mismatch_floating_60s.md)."""
 
 
 @dataclass

@@ -274,6 +274,10 @@ def check_floating(rec: Recording) -> None:
                              f"missing {missing}")
 
 
+TARGETS_KEPT = 4
+"""Substep-target arrays a FloatingReplayer keeps (by delay vector)."""
+
+
 class FloatingReplayer:
     """Multiple-shooting replay of a floating-base recording: the full state (base pose and twist, joints) is
     reset to the measured one at every window start. Results are ReplayResults over the 35 floating DOFs:
@@ -286,7 +290,7 @@ class FloatingReplayer:
         """Reset windows to the foot-consistent base state (`foot_consistent_states`) instead of the raw one."""
         self.plant, self.rec, self.cfg = plant, rec, cfg or ReplayConfig()
         self.W = max(1, int(round(self.cfg.window_s / rec.control_dt)))
-        self.starts = window_starts(rec, self.W)
+        self.starts = window_starts(rec, self.W, self.cfg.max_windows)
         if len(self.starts) == 0:
             raise ValueError(f"{rec.source}: recording shorter than one replay window ({self.cfg.window_s} s)")
         m, T = plant.model, rec.num_ticks
@@ -299,6 +303,7 @@ class FloatingReplayer:
         qvel[:, bd:bd + 3], qvel[:, bd + 3:bd + 6], qvel[:, plant.dof_ids] = (rec.get("base_linvel"),
                                                                              rec.get("base_angvel"), rec.qd)
         self.raw_qpos, self.raw_qvel = qpos, qvel
+        self._target_cache: dict = {}
         self.twin_cache: dict = {}
         """Twins' window start states by noise seed (`floating_diagnose._twin_floor`): one estimate per group."""
         self.qpos, self.qvel = self.estimated(qpos, qvel) if estimate else (qpos, qvel)
@@ -310,6 +315,18 @@ class FloatingReplayer:
         self.ref_quat = quat[self.starts]
         self.q_meas = self.pose(qpos[idx], self.ref_quat)
         self.qd_meas = qvel[idx][..., plant.vel_cols]
+
+    def _targets(self, delay: np.ndarray) -> np.ndarray:
+        """The recording's substep targets under a per-joint delay (read-only; the last TARGETS_KEPT kept: every
+        replay of a fit without a delay needs the same ones, and a long recording's take ~10 ms to build)."""
+        key = delay.tobytes()
+        if key not in self._target_cache:
+            if len(self._target_cache) >= TARGETS_KEPT:
+                self._target_cache.pop(next(iter(self._target_cache)))
+            out = self.plant.substep_targets(self.rec.t, self.rec.q_target, delay)
+            out.setflags(write=False)
+            self._target_cache[key] = out
+        return self._target_cache[key]
 
     def pose(self, qpos: np.ndarray, ref_quat: np.ndarray) -> np.ndarray:
         """(nw, W, nq) -> (nw, W, 35) pose coordinates against each window's reference orientation."""
@@ -342,7 +359,7 @@ class FloatingReplayer:
         windows = np.arange(len(self.starts)) if windows is None else np.asarray(windows)
         plant, rec, J, d = self.plant, self.rec, self.rec.q.shape[1], self.plant.cfg.decimation
         plant.apply_model_edits(effects)
-        targets = plant.substep_targets(rec.t, rec.q_target, effect_delay(effects, J))
+        targets = self._targets(effect_delay(effects, J))
         offset = sensor_offset(effects, J)
         for e in effects:
             if hasattr(e, "prepare"):

@@ -51,7 +51,7 @@ from omnixtreme.mismatch.fit import joint_costs, n_eff
 from omnixtreme.mismatch.floating import (MASS_BODIES, NOISE_GROUPS, UNIT_NOISE, FloatingPlant, FloatingReplayer,
                                           check_floating, group_width, hf_noise, joints_only, perturb)
 from omnixtreme.mismatch.recording import Recording
-from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult
+from omnixtreme.mismatch.replay import ReplayConfig, ReplayResult, window_starts, window_ticks
 
 MU_GRID = (0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.8, 1.0)
 """Floor friction coefficients screened before the bounded refinement."""
@@ -98,23 +98,27 @@ class OneTick:
     """One-tick predictions of a floating recording with its noise model (see the module docstring)."""
 
     def __init__(self, plant: FloatingPlant, rec: Recording, seed: int = 0, var: dict | None = None,
-                 like: "OneTick | None" = None):
+                 like: "OneTick | None" = None, ticks: np.ndarray | None = None):
         """`like`: a OneTick of the same plant, recording and seed whose noise-free predictions and unit-noise
-        coefficients (13 one-tick replays of every tick, independent of `var`) are reused."""
+        coefficients (13 one-tick replays of every tick, independent of `var`) are reused. `ticks`: the ticks
+        it predicts from (None: all; a long recording's capped windows, `DiagnoseConfig.floating_max_windows`);
+        the tick arguments of `residual` / `chi2` index these."""
         self.plant, self.rec = plant, rec
         J = rec.q.shape[1]
         if like is not None:
             assert like.plant is plant and like.rec is rec and like.seed == seed
+            assert ticks is None or np.array_equal(ticks, like.ticks)
             self.rp, self.n, self.ticks, self.v_meas, self.v0 = like.rp, like.n, like.ticks, like.v_meas, like.v0
             p0, p_meas, coef, obs = like._p0, like._p_meas, like.coef, like._obs
             rng = np.random.default_rng(seed)
             rng.bit_generator.state = like._rng_after_coef
         else:
             self.rp = FloatingReplayer(plant, rec, ReplayConfig(rec.control_dt))
-            n = len(self.rp.starts)
+            every = np.arange(len(self.rp.starts))
+            self.ticks = every if ticks is None else np.intersect1d(np.asarray(ticks), every)
+            n = len(self.ticks)
             self.n = n
-            self.ticks = np.arange(n)
-            self.v_meas, p_meas = self.rp.qd_meas[:, 0], self.rp.q_meas[:, 0]
+            self.v_meas, p_meas = self.rp.qd_meas[self.ticks, 0], self.rp.q_meas[self.ticks, 0]
             p0, v0 = self._pred([], None)
             self.v0 = v0
             rng = np.random.default_rng(seed)
@@ -157,8 +161,9 @@ class OneTick:
         return res.q_pred[:, 0], res.qd_pred[:, 0]
 
     def residual(self, effects, ticks: np.ndarray) -> np.ndarray:
-        """(m, 35) noise-scaled one-tick velocity residual (measured - predicted, bias corrected)."""
-        v = self._pred(effects, None, ticks)[1] if effects else self.v0[ticks]
+        """(m, 35) noise-scaled one-tick velocity residual (measured - predicted, bias corrected) at `ticks`
+        (indices into `self.ticks`)."""
+        v = self._pred(effects, None, self.ticks[ticks])[1] if effects else self.v0[ticks]
         return (self.v_meas[ticks] - v + self.bias[ticks]) / self.sigma
 
     def chi2(self, effects, ticks) -> float:
@@ -169,7 +174,7 @@ JOINT_GROUPS = ("q", "qd")
 """Noise groups calibrated on the one-tick predictions where that is lower than the high-frequency estimate."""
 
 
-def sensor_noise(fp: FloatingPlant, rec: Recording, one_tick: bool = False) -> tuple:
+def sensor_noise(fp: FloatingPlant, rec: Recording, one_tick: bool = False, ticks: np.ndarray | None = None) -> tuple:
     """Sensor noise variance of every group: the recording's high-frequency content (`floating.hf_noise`), and for
     the joint groups q and qd the lower of that and the one-tick calibration (`OneTick` with var=None: the
     nominal plant's one-tick predictions from the measured states, whose mean squares are linear in the group
@@ -183,10 +188,11 @@ def sensor_noise(fp: FloatingPlant, rec: Recording, one_tick: bool = False) -> t
     the high-frequency estimate: in the one-tick fit base_rot and base_angvel trade off through the stiff
     contacts (a tilted pose and a base spin move the same predicted velocities), so it is not identified there.
     Returns ({group: variance}, {group: "hf" | "one-tick"}), and with `one_tick=True` also the calibration's
-    OneTick (its noise-free predictions and coefficients serve `OneTick(..., like=it)`)."""
+    OneTick (its noise-free predictions and coefficients serve `OneTick(..., like=it)`). `ticks`: the one-tick
+    calibration's ticks (None: all)."""
     var = {g: s ** 2 for g, s in hf_noise(rec).items()}
     how = {g: "hf" for g in var}
-    ot = OneTick(fp, rec)
+    ot = OneTick(fp, rec, ticks=ticks)
     tick = ot.var
     for g in JOINT_GROUPS:
         if tick[g] < var[g]:
@@ -404,7 +410,7 @@ def _per_joint_stage(plant, fp, rec, rp, var, whole, train, held, floor, cfg, di
 
     robot, names = fp.robot, rec.joint_names
     base_effects = [c.make(robot) for c in whole]
-    tres = floating_torque_residual(plant, rec, base_effects, var=var, every=FLOATING_EVERY)
+    tres = floating_torque_residual(plant, rec, base_effects, var=var, every=FLOATING_EVERY, ticks=capped_ticks(rp))
     n = len(tres.tau)
     window_of = np.full(n, -1)
     for w, k0 in enumerate(rp.starts):
@@ -691,6 +697,13 @@ def _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor
     return [c], [dbic]
 
 
+def capped_ticks(rp: FloatingReplayer) -> np.ndarray | None:
+    """The ticks inside a capped replayer's windows (`window_ticks`), or None where it keeps every window."""
+    if len(rp.starts) == len(window_starts(rp.rec, rp.W)):
+        return None
+    return window_ticks(rp.starts, rp.W)
+
+
 def diagnose_floating(plant, rec: Recording, cfg):
     """The floating-base pipeline (see the module docstring); `cfg` is a diagnose.DiagnoseConfig."""
     from omnixtreme.mismatch.diagnose import Diagnosis
@@ -699,12 +712,14 @@ def diagnose_floating(plant, rec: Recording, cfg):
     fp = plant.floating_twin()
     robot, names = fp.robot, rec.joint_names
     dof_names = fp.dof_names()
-    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s), estimate=True)
+    rp = FloatingReplayer(fp, rec, ReplayConfig(cfg.floating_window_s, max_windows=cfg.floating_max_windows),
+                          estimate=True)
     nwin = len(rp.starts)
     held = np.arange(nwin)[np.arange(nwin) % cfg.heldout_every == cfg.heldout_every - 1]
     train = np.setdiff1d(np.arange(nwin), held)
     base = rp.run()
-    var, noise_how, calib = sensor_noise(fp, rec, one_tick=True)
+    ticks = capped_ticks(rp)  # a long recording: the one-tick parts read the kept windows' ticks only
+    var, noise_how, calib = sensor_noise(fp, rec, one_tick=True, ticks=ticks)
     ot = OneTick(fp, rec, var=var, like=calib)
     floor = _twin_floor(rp, var, [], base)
     bj = joints_only(base)
@@ -719,9 +734,12 @@ def diagnose_floating(plant, rec: Recording, cfg):
     J = len(names)
     noise = {"q_std": np.full(J, np.sqrt(var["q"])), "qd_std": np.full(J, np.sqrt(var["qd"]))}
     diag = Diagnosis(report=report, baseline=bj, after=bj, floor=floor[6:], floor_after=floor[6:], noise=noise,
-                     fingerprints=classic_fingerprints(rec, bj))
+                     fingerprints=classic_fingerprints(rec, bj, rp.starts))
     r0 = ot.residual([], np.arange(ot.n))
     diag.torque_chi2 = np.mean(r0 ** 2, 0)[6:]
+    if ticks is not None:
+        diag.notes.append(f"long recording: {nwin} of its {len(window_starts(rec, rp.W))} replay windows, spread "
+                          f"evenly (floating_max_windows), and their {len(ticks)} ticks are read")
     diag.notes.append("floating base: whole-body effects (mass_offset, ground_friction) fitted on foot-consistent "
                       "window replays; sensor noise (std; hf = the recording's high-frequency content, one-tick = "
                       "the nominal plant's one-tick predictions): "

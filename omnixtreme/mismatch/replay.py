@@ -27,6 +27,9 @@ class ReplayConfig:
     threads: int | None = None
     """Worker threads (one MjData each); None: the replayer's default (gantry 1: without contacts mj_step is
     cheap and the numpy PD law, which holds the GIL, dominates; floating `floating.REPLAY_THREADS`)."""
+    max_windows: int | None = None
+    """At most this many windows, spread evenly over the recording (None: all; floating replay only, see
+    `DiagnoseConfig.floating_max_windows`)."""
 
 
 @dataclass
@@ -47,8 +50,18 @@ class ReplayResult:
         return self.qd_pred - self.qd_meas
 
 
-def window_starts(rec: Recording, window_ticks: int) -> np.ndarray:
-    return np.arange(0, rec.num_ticks - window_ticks, window_ticks)
+def window_starts(rec: Recording, window_ticks: int, max_windows: int | None = None) -> np.ndarray:
+    """Start ticks of back-to-back windows; with `max_windows`, that many of them spread evenly (first and last
+    kept) where there are more."""
+    starts = np.arange(0, rec.num_ticks - window_ticks, window_ticks)
+    if max_windows is None or len(starts) <= max_windows:
+        return starts
+    return starts[np.unique(np.round(np.linspace(0, len(starts) - 1, max(1, max_windows))).astype(int))]
+
+
+def window_ticks(starts: np.ndarray, window_ticks: int) -> np.ndarray:
+    """Sorted ticks whose one-tick step lies inside a window (k0 .. k0 + W - 1 of every start k0)."""
+    return np.unique(starts[:, None] + np.arange(window_ticks)[None])
 
 
 def effect_delay(effects: list[Effect], J: int) -> np.ndarray:

@@ -319,31 +319,36 @@ SIGMA_SMOOTH_TICKS = 25
 """The twins' squared dtau are averaged over this many ticks per joint (the noise std moves with the pose)."""
 
 
-def _floating_sigma(fp, replayer, H, var, v_end, n, twins: int, seed: int = 7) -> np.ndarray:
+def _floating_sigma(fp, replayer, H, var, v_end, n, twins: int, seed: int = 7,
+                    ticks: np.ndarray | None = None) -> np.ndarray:
     """(n, J) noise std of dtau: twins of the recording (raw measurements plus calibrated sensor noise of every
     group, through the same foot-consistent state estimate), antithetic pairs, one-tick predictions mapped by H
     (their spread is the start-state part, contacts included), averaged over SIGMA_SMOOTH_TICKS ticks; plus
-    the end velocities' own noise through H (exact)."""
+    the end velocities' own noise through H (exact). `ticks`: the ticks whose twins are replayed (None: all);
+    the average runs over those of them within SIGMA_SMOOTH_TICKS."""
     from omnixtreme.mismatch.floating import NOISE_GROUPS, group_width
 
     rng = np.random.default_rng(seed)
     J, T = replayer.rec.q.shape[1], replayer.rec.num_ticks
-    ticks = np.arange(n)
+    ticks = np.arange(n) if ticks is None else np.asarray(ticks)[np.asarray(ticks) < n]
+    have = np.zeros(n)
+    have[ticks] = 1.0
     sq = np.zeros((n, J))
     for _ in range(twins):
         z = {g: rng.normal(0, np.sqrt(var[g]), (T, group_width(g, J))) for g in NOISE_GROUPS}
         vp = replayer.run([], ticks, replayer.twin_starts(ticks, z)).qd_pred[:, 0]
         vm = replayer.run([], ticks, replayer.twin_starts(ticks, {g: -x for g, x in z.items()})).qd_pred[:, 0]
-        sq += np.einsum("nij,nj->ni", H, (vp - vm) / 2) ** 2  # half the antithetic difference: one start error
+        sq[ticks] += np.einsum("nij,nj->ni", H[ticks], (vp - vm) / 2) ** 2  # half the antithetic difference
     kernel = np.ones(SIGMA_SMOOTH_TICKS) / SIGMA_SMOOTH_TICKS
     start = np.stack([np.convolve(sq[:, j] / twins, kernel, mode="same") for j in range(J)], 1)
-    start /= np.convolve(np.ones(n), kernel, mode="same")[:, None]
+    start /= np.maximum(np.convolve(have, kernel, mode="same"), 1e-12)[:, None]  # ticks far from any: 0
     end = np.einsum("nik,k->ni", H ** 2, v_end)
     return np.sqrt(np.maximum(start + end, 1e-12))
 
 
 def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict | None = None,
-                             like: TorqueResidual | None = None, every: int = 1, twins: int = 3) -> TorqueResidual:
+                             like: TorqueResidual | None = None, every: int = 1, twins: int = 3,
+                             ticks: np.ndarray | None = None) -> TorqueResidual:
     """dtau (n, J) of a floating-base recording against the floating plant (with `effects`), with its noise std.
 
     The one-tick velocity error e (35 DOFs: base and joints) from measured (raw) start states is mapped to the
@@ -354,7 +359,8 @@ def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict
     sqrt(diag((G^T S^-1 G)^-1)). A torque error on one joint stays in that joint's column, as on the gantry;
     the legs' internal forces (both feet on the floor) move little and get the low weight they deserve.
     `every`: the response is linearised at every `every`-th tick only (the others are not valid: 4 transition
-    Jacobians per tick are the cost of this map)."""
+    Jacobians per tick are the cost of this map); `ticks`: the ticks it may linearise at (None: all), every
+    `every`-th of them is (a long recording's capped windows, `DiagnoseConfig.floating_max_windows`)."""
     from omnixtreme.mismatch.floating import FloatingReplayer
 
     fp = plant.floating_twin()
@@ -366,7 +372,7 @@ def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict
     if like is None:
         signals = tick_signals(plant, rec)
         signals.mass, signals.bias = floating_mass_and_bias(fp, replayer.qpos[:n], replayer.qvel[:n])
-        lin = np.arange(0, n, every)
+        lin = np.arange(0, n, every) if ticks is None else np.asarray(ticks)[np.asarray(ticks) < n][::every]
         G_sub = np.zeros((n, fp.cfg.decimation, 6 + J, J))
         Phi = np.zeros((n, 6 + J, 2 * fp.model.nv))
         G_sub[lin], Phi[lin] = floating_response(fp, replayer.qpos, replayer.qvel, rec, lin)
@@ -385,7 +391,7 @@ def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict
         SiG = np.linalg.solve(S, G)
         H = np.einsum("nij,nkj->nik", np.linalg.inv(np.einsum("nki,nkj->nij", G, SiG)), SiG)
         weights = np.einsum("nsjj->nsj", np.einsum("nik,nskj->nsij", H, G_sub))
-        sigma = _floating_sigma(fp, replayer, H, var, v_end, n, twins)
+        sigma = _floating_sigma(fp, replayer, H, var, v_end, n, twins, ticks=ticks)
         m = fp.model
         rng = m.jnt_range[[m.joint(name).id for name in plant.robot.joint_names]]
         near = (rec.q < rng[:, 0] + RANGE_MARGIN) | (rec.q > rng[:, 1] - RANGE_MARGIN)

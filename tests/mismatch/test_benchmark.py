@@ -38,3 +38,15 @@ def test_docs_table_lists_every_case(tmp_path):
     case_rows = [ln for ln in lines if ln.startswith("| ") and ln.split("|")[1].strip().isdigit()]
     assert len(case_rows) == 3 and all(ln.rstrip().endswith("| 0 |") for ln in case_rows)  # redraws column
     assert (tmp_path / "mismatch.json").exists()
+
+
+def test_floating_docs_of_another_recording_length_get_their_own_files(tmp_path):
+    """The standing benchmark's docs (12-s recordings) are not overwritten by a run of another length."""
+    from omnixtreme.mismatch.benchmark import write_floating_docs
+
+    for seconds in (12.0, 60.0):
+        write_floating_docs({"command": "c", "device": "CPU", "recording_s": seconds, "total_wall_s": 1.0,
+                             "summary": {"effect_named": 1.0}, "cases": [], "excitation": "standing"}, tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mismatch_floating.json", "mismatch_floating.md",
+                                                          "mismatch_floating_60s.json", "mismatch_floating_60s.md"]
+    assert "60-s recordings" in (tmp_path / "mismatch_floating_60s.md").read_text()

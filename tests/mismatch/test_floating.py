@@ -108,3 +108,42 @@ def test_floating_replay_threads_match_one_thread(plant, monkeypatch):
     seen.clear()
     two_rp.run(effects + [CoggingTorque(fp.robot, [5], amplitude=[0.5])])
     assert len(set(seen)) == 1
+
+
+def test_capped_windows_are_spread_and_replay_as_the_full_set(plant):
+    """A long recording keeps `max_windows` windows spread evenly (first and last kept), each replayed exactly as
+    in the uncapped replayer; the one-tick parts read only the ticks inside them."""
+    from omnixtreme.mismatch.floating_diagnose import OneTick, capped_ticks
+    from omnixtreme.mismatch.replay import window_starts, window_ticks
+
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=4), [], seed=2)
+    fp = plant.floating_twin()
+    full = FloatingReplayer(fp, rec, ReplayConfig(0.4))
+    capped = FloatingReplayer(fp, rec, ReplayConfig(0.4, max_windows=4))
+    assert len(full.starts) == 9 and capped_ticks(full) is None
+    assert capped.starts.tolist() == [full.starts[i] for i in (0, 3, 5, 8)]
+    assert np.array_equal(window_starts(rec, full.W, 9), full.starts)
+    keep = np.searchsorted(full.starts, capped.starts)
+    effect = [make_effect("kp_scale", plant.robot, ["left_knee_joint"], scale=0.7)]
+    a, b = full.run(effect), capped.run(effect)
+    assert np.array_equal(a.q_pred[keep], b.q_pred) and np.array_equal(a.qd_meas[keep], b.qd_meas)
+    ticks = capped_ticks(capped)
+    assert np.array_equal(ticks, window_ticks(capped.starts, capped.W)) and len(ticks) == 4 * capped.W
+    sub, every = OneTick(fp, rec, ticks=ticks), OneTick(fp, rec)
+    assert sub.n == len(ticks) and np.array_equal(sub.v0, every.v0[ticks])
+    assert np.array_equal(sub.residual(effect, np.arange(3)), (sub.v_meas[:3] - every._pred(effect, None, ticks[:3])[1]
+                                                                + sub.bias[:3]) / sub.sigma)
+
+
+def test_long_floating_recording_is_diagnosed_on_its_capped_windows(plant):
+    """With fewer windows allowed than the recording has, the diagnosis reads that many (its note says so) and
+    still names a concealed whole-body effect."""
+    from omnixtreme.mismatch.diagnose import DiagnoseConfig
+
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=DURATION),
+                             [make_effect("mass_offset", plant.robot, body="torso_link", delta_kg=2.0)], seed=22)
+    diag = diagnose(plant, rec, DiagnoseConfig(floating_max_windows=16))
+    assert any(n.startswith("long recording: 16 of its 29 replay windows") for n in diag.notes)
+    top = diag.report["effects"][0]
+    assert top["effect"] == "mass_offset" and top["params"]["body"] == "torso_link"
+    assert top["params"]["delta_kg"] == pytest.approx(2.0, rel=0.2)
