@@ -334,8 +334,8 @@ class FloatingReplayer:
         rot = quat_log(quat_mul(quat_conj(ref_quat)[:, None], qpos[..., b + 3:b + 7]))
         return np.concatenate([qpos[..., b:b + 3], rot, qpos[..., p.qpos_ids]], -1)
 
-    def estimated(self, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return foot_consistent_states(self.plant, qpos, qvel, self.rec.control_dt)
+    def estimated(self, qpos: np.ndarray, qvel: np.ndarray, ticks: np.ndarray | None = None):
+        return foot_consistent_states(self.plant, qpos, qvel, self.rec.control_dt, ticks=ticks)
 
     def twin_starts(self, windows: np.ndarray, noise: dict) -> tuple[np.ndarray, np.ndarray]:
         """Window start states of a twin whose raw measurements carry extra sensor noise ({group: (T, width)}),
@@ -343,9 +343,9 @@ class FloatingReplayer:
         qpos, qvel = self.raw_qpos.copy(), self.raw_qvel.copy()
         for g, z in noise.items():
             perturb(self.plant, qpos, qvel, g, z)
-        if self.estimate:
-            qpos, qvel = self.estimated(qpos, qvel)
         k0 = self.starts[windows]
+        if self.estimate:  # the base twist is solved at the start ticks only (the rest is not read)
+            qpos, qvel = self.estimated(qpos, qvel, ticks=k0)
         return qpos[k0], qvel[k0]
 
     def start_states(self, windows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -495,7 +495,7 @@ def foot_stance(clearance: np.ndarray, speed: np.ndarray) -> np.ndarray:
 def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndarray, dt: float,
                            window: int = STATE_WINDOW, order: int = STATE_ORDER, velocity: str = "measured",
                            vel_window: int | None = None, contact: bool = True,
-                           info: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+                           info: dict | None = None, ticks: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Base pose and twist re-estimated from the stance feet (full states (T, nq), (T, nv) -> same, joints
     untouched).
 
@@ -514,7 +514,9 @@ def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndar
     The twists are smoothed only over stance runs of at least PLANTED_S (a standing robot's feet); within a step's
     stance the measured twist is kept (smoothing it over STATE_WINDOW moved a walking G1's base velocity by
     ~0.08 m/s, which dominated the replay error from estimated starts). `contact=False`: both feet count as in stance
-    throughout (the standing-robot estimate). `info`, if given, receives the stance mask ('stance')."""
+    throughout (the standing-robot estimate). `info`, if given, receives the stance mask ('stance'). `ticks`: the
+    ticks whose base twist is wanted (None: all; at the others the measured twist is returned): the stance, the
+    floor level and the smoothing still read the whole recording, so the wanted ticks come out as with None."""
     m = plant.model
     data = mujoco.MjData(m)
     feet = [m.body(n).id for n in plant.robot.foot_bodies]
@@ -524,19 +526,25 @@ def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndar
     b, bd = plant.base_qpos, plant.base_dof
     fpos, fquat, ftwist = np.empty((T, F, 3)), np.empty((T, F, 4)), np.empty((T, F, 6))
     low = np.zeros((T, F))  # lowest sole point [m]
+    all_soles = np.concatenate(soles)
+    sole_z, sole_axis = np.empty((T, len(all_soles))), np.empty((T, len(all_soles)))
     jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
     for k in range(T):
         data.qpos[:] = qpos[k]
         mujoco.mj_kinematics(m, data)
         fpos[k], fquat[k] = data.xpos[feet], data.xquat[feet]
-        for f, g in enumerate(soles):
-            if len(g):
-                low[k, f] = _geom_bottom(m, data, g).min()
+        sole_z[k], sole_axis[k] = data.geom_xpos[all_soles, 2], data.geom_xmat[all_soles, 8]
         if velocity == "measured" or contact:
             mujoco.mj_comPos(m, data)
             for f, body in enumerate(feet):
                 mujoco.mj_jacBody(m, data, jacp, jacr, body)
                 ftwist[k, f] = np.concatenate([jacp @ qvel[k], jacr @ qvel[k]])
+    bottoms = _geom_bottoms(m, all_soles, sole_z, sole_axis)  # all ticks at once (per-tick calls cost 1 ms/tick)
+    first = 0
+    for f, g in enumerate(soles):
+        if len(g):
+            low[:, f] = bottoms[:, first:first + len(g)].min(1)
+        first += len(g)
     if contact and all(len(g) for g in soles):
         floor = np.quantile(low, FLOOR_QUANTILE, axis=0)  # per foot: an encoder offset tilts one foot's kinematics
         speed = np.linalg.norm(_sg(ftwist[..., :3], STANCE_SPEED_WINDOW, 1), axis=-1)
@@ -583,7 +591,8 @@ def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndar
         return out_p, out_v
     base_cols = bd + np.arange(6)
     joint_cols = np.setdiff1d(np.arange(m.nv), base_cols)
-    for k in np.flatnonzero(any_stance):
+    solve = any_stance if ticks is None else any_stance & np.isin(np.arange(T), ticks)
+    for k in np.flatnonzero(solve):
         data.qpos[:] = out_p[k]
         mujoco.mj_kinematics(m, data)
         mujoco.mj_comPos(m, data)
@@ -599,12 +608,10 @@ def foot_consistent_states(plant: FloatingPlant, qpos: np.ndarray, qvel: np.ndar
     return out_p, out_v
 
 
-def _geom_bottom(m: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> np.ndarray:
-    """World height of the lowest point of each geom (capsules and spheres exactly; other shapes by their
-    bounding sphere)."""
-    z = data.geom_xpos[geoms, 2]
+def _geom_bottoms(m: mujoco.MjModel, geoms: np.ndarray, z: np.ndarray, axis_z: np.ndarray) -> np.ndarray:
+    """World height of the lowest point of each geom (capsules and spheres exactly; other shapes by their bounding
+    sphere) from the geoms' world heights z (..., G) and the z components of their z axes (..., G)."""
     size = m.geom_size[geoms]
-    axis_z = data.geom_xmat[geoms].reshape(-1, 3, 3)[:, 2, 2]
     caps = m.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE
     sph = m.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_SPHERE
     return np.where(caps, z - size[:, 0] - np.abs(size[:, 1] * axis_z),

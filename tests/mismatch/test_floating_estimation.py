@@ -46,6 +46,15 @@ def test_foot_consistent_state_beats_raw_base_pose(plant):
     # noise-free data is left (almost) as it is
     p0, _ = foot_consistent_states(fp, truth.qpos, truth.qvel, clean.control_dt)
     assert np.abs(p0[:, :3] - truth.qpos[:, :3]).max() < 1e-3
+    # the base twist solved at some ticks only: those ticks come out exactly as with all solved, the rest measured
+    full_p, full_v = foot_consistent_states(fp, raw.qpos, raw.qvel, noisy.control_dt)
+    ticks = np.array([0, 17, 120, len(raw.qpos) - 1])
+    some_p, some_v = foot_consistent_states(fp, raw.qpos, raw.qvel, noisy.control_dt, ticks=ticks)
+    np.testing.assert_array_equal(some_p, full_p)
+    np.testing.assert_array_equal(some_v[ticks], full_v[ticks])
+    rest = np.setdiff1d(np.arange(len(raw.qpos)), ticks)
+    np.testing.assert_array_equal(some_v[rest], raw.qvel[rest])
+    assert not np.array_equal(full_v[rest], raw.qvel[rest])
 
 
 def test_small_pelvis_payload_is_named_on_its_body(plant):
