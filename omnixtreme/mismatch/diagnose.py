@@ -194,6 +194,37 @@ def _still_unexplained(plant, rec, replayer, effects, noise, nominal, cfg):
     return in_replay & (chi > cfg.unexplained_chi2), after, floor
 
 
+def damping_alias_notes(rec: Recording, effects: list[dict]) -> list[str]:
+    """What a claimed kd_scale or viscous_friction means physically. Where the recording holds a joint's kd
+    constant, kd_scale s and viscous_friction b = (s - 1) kd are one torque (-s kd qd against -kd qd - b qd, away
+    from the torque limit), so the data cannot say whether the driver's gain or the joint's mechanics is off; only
+    a recording that steps kd (the gantry excitation's `kd_schedule`) separates them. A kd_scale below 1 removes
+    damping, which no friction does: that one is a gain (or velocity-estimate) error. `effects`: report entries."""
+    kd = np.broadcast_to(rec.kd, rec.q.shape)
+    out = []
+    for e in effects:
+        if e["effect"] not in ("kd_scale", "viscous_friction"):
+            continue
+        values = e["params"]["scale" if e["effect"] == "kd_scale" else "b"]
+        for name, v in zip(e["joints"], values):
+            col = kd[:, rec.joint_names.index(name)]
+            k = float(col[0])
+            if np.ptp(col) > 1e-9 * max(float(np.abs(col).max()), 1e-12) or k <= 0:
+                continue  # kd stepped in the recording: the fit has seen the two apart
+            if e["effect"] == "viscous_friction":
+                out.append(f"{name}: viscous_friction b {v:.3g} N m s/rad is the same torque as kd_scale "
+                           f"{1 + v / k:.3g} at this recording's constant kd {k:.3g} (a driver damping gain that "
+                           f"high would look alike); a recording that steps kd tells them apart")
+            elif v > 1:
+                out.append(f"{name}: kd_scale {v:.3g} is the same torque as viscous_friction b {(v - 1) * k:.3g} "
+                           f"N m s/rad at this recording's constant kd {k:.3g}: a driver gain error and mechanical "
+                           f"damping are told apart only by a recording that steps kd (gantry `kd_schedule`)")
+            else:
+                out.append(f"{name}: kd_scale {v:.3g} removes damping ({(v - 1) * k:.3g} N m s/rad at kd {k:.3g}), "
+                           f"which no friction does: a driver gain or velocity-estimate error")
+    return out
+
+
 def diagnose(plant: Plant, rec: Recording, cfg: DiagnoseConfig | None = None) -> Diagnosis:
     """Run the whole pipeline on one recording; returns the report dict and the fitted effects. Fixed-base
     (gantry) recordings get the per-joint library; floating-base ones the whole-body effects
@@ -202,7 +233,9 @@ def diagnose(plant: Plant, rec: Recording, cfg: DiagnoseConfig | None = None) ->
     if not rec.fixed_base:  # robot on the floor: whole-body effects (floating_diagnose.py)
         from omnixtreme.mismatch.floating_diagnose import diagnose_floating
 
-        return diagnose_floating(plant, rec, cfg)
+        diag = diagnose_floating(plant, rec, cfg)
+        diag.notes += damping_alias_notes(rec, diag.report["effects"])
+        return diag
     names = rec.joint_names
     replayer = Replayer(plant, rec, ReplayConfig(cfg.window_s))
     nwin = len(replayer.starts)
@@ -261,4 +294,5 @@ def diagnose(plant: Plant, rec: Recording, cfg: DiagnoseConfig | None = None) ->
                      "improvement": float(1 - after_h / held_before)}
     diag.unexplained_joints = [names[j] for j in np.flatnonzero(still)]
     diag.identified, diag.after, diag.floor_after = effects, after, fq_after
+    diag.notes += damping_alias_notes(rec, report["effects"])
     return diag
