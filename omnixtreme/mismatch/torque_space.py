@@ -91,6 +91,9 @@ class TorqueResidual:
     floating: bool = False
     """Floating base (`floating_torque_residual`): H is (n, J, 35), mapping the 35-DOF one-tick velocity error
     (base + joints, `FloatingPlant.vel_cols` order) to joint torques; `sigma` is exact for the calibrated noise."""
+    probe_ticks: np.ndarray | None = None
+    """The ticks `probe` replays by default (None: all): a long recording's capped windows
+    (`DiagnoseConfig.floating_max_windows`), outside which the map is not linearised and no tick is valid."""
 
     @property
     def robot(self):
@@ -106,6 +109,10 @@ class TorqueResidual:
 
         Exact physics (MuJoCo's frictionloss constraint, the rotor inertia inside the closed loop) where an
         along-the-trajectory formula is only approximate; one replay per call."""
+        if ticks is None and self.probe_ticks is not None:  # zeros outside the covered ticks (never valid)
+            out = np.zeros(self.tau.shape)
+            out[self.probe_ticks] = self.probe(effects, self.probe_ticks)
+            return out
         ticks = np.arange(len(self.tau)) if ticks is None else np.asarray(ticks)
         pred = self.one_tick.run(list(self.base_effects) + list(effects), ticks).qd_pred[:, 0]
         return np.einsum("nij,nj->ni", self.H[ticks], pred - self.base_qd[ticks])
@@ -404,5 +411,7 @@ def floating_torque_residual(plant: Plant, rec: Recording, effects=(), var: dict
                                                    like.substep_weights, like.sigma)
         q_std, qd_std = like.q_std, like.qd_std
     tau = np.einsum("nij,nj->ni", H, e)
+    covered = (np.asarray(ticks)[np.asarray(ticks) < n] if ticks is not None
+               else like.probe_ticks if like is not None else None)
     return TorqueResidual(tau, sigma, valid, signals, fp, rec, H, replayer, one.qd_pred[:, 0], list(effects),
-                          q_std, qd_std, maps, weights, floating=True)
+                          q_std, qd_std, maps, weights, floating=True, probe_ticks=covered)

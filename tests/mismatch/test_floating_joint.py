@@ -44,3 +44,18 @@ def test_floating_torque_map_noise_is_not_underestimated(plant):
     res = floating_torque_residual(plant, rec, var=var, every=2)
     chi = np.array([res.chi2(j) for j in range(29)]) / res.valid.sum(0)
     assert res.H.shape[1:] == (29, 35) and np.all(chi < 1.5)
+
+
+def test_capped_torque_map_probes_its_covered_ticks_only(plant):
+    """A torque map linearised at some ticks (a long recording's capped windows) probes only those by default:
+    the same values there as an explicit probe of them, zeros at the others (none of which is valid)."""
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=3), [], seed=6)
+    var = {g: s ** 2 for g, s in hf_noise(rec).items()}
+    ticks = np.arange(40, 80)
+    res = floating_torque_residual(plant, rec, var=var, every=2, ticks=ticks)
+    assert np.array_equal(res.probe_ticks, ticks) and not res.valid[np.setdiff1d(np.arange(len(res.tau)), ticks)].any()
+    effect = [make_effect("kp_scale", plant.robot, ["left_knee_joint"], scale=1.3)]
+    sig = res.probe(effect)
+    assert sig.shape == res.tau.shape and np.abs(sig[ticks]).max() > 0
+    np.testing.assert_array_equal(sig[ticks], res.probe(effect, ticks))
+    assert not sig[np.setdiff1d(np.arange(len(sig)), ticks)].any()
