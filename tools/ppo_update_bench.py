@@ -110,12 +110,18 @@ def main(argv=None) -> dict:
     args = ap.parse_args(argv)
     if args.worlds % args.experts:
         ap.error(f"--worlds ({args.worlds}) must be divisible by --experts ({args.experts})")
-    torch.backends.cuda.matmul.allow_tf32 = True  # the train config's matmul_precision=high
+    from omegaconf import OmegaConf
+
+    from omnixtreme import CONFIGS_DIR
+    from omnixtreme.train import apply_matmul_precision
+
+    apply_matmul_precision(OmegaConf.load(CONFIGS_DIR / "train.yaml"))  # as training does (TF32 by default)
     variants = ["eager", "graph"] if torch.device(args.device).type == "cuda" else ["eager"]
     result = {"what": "one PPO update (alg.update()) of batched experts on synthetic rollouts: "
                       "tools/ppo_update_bench.py",
               "device": torch.cuda.get_device_name() if torch.device(args.device).type == "cuda" else "cpu",
-              "torch": torch.__version__, "config": {k: v for k, v in vars(args).items() if k != "out"}}
+              "torch": torch.__version__, "matmul_precision": torch.get_float32_matmul_precision(),
+              "config": {k: v for k, v in vars(args).items() if k != "out"}}
     final = {}
     for name in variants:
         alg, obs = build(args, graph=name == "graph")
