@@ -15,8 +15,9 @@
 #             beside it the CVAE motion synthesis on all of shared_motions
 #   students  ExBody2 students from that teacher side by side ($MIN each): H=10 DAgger, H=10 without DAgger,
 #             H=0, H=25; evals of teacher and students with ExBody2 metrics; curation scores of shared_motions
-#   expert_ab single-clip experts on $AB_CLIP side by side, one per ';'-separated override set in $VARIANTS
-#             (default: the project's | rewards.only_positive=true | stage.init_noise_std=1.0 (BeyondMimic)), $MIN each
+#   expert_ab experts on $AB_CLIPS (one clip, or several: batched) side by side, one run per ';'-separated override
+#             set in $VARIANTS (default: the project's | rewards.only_positive=true | stage.init_noise_std=1.0
+#             (BeyondMimic)), $MIN each; EVAL=1: each run's eval after
 # Everything that must come back is packed into $OUT (at most 8 files of 16 MiB).
 #   OUT=$OUT bash tools/gpu_pipeline.sh experts
 # Dry run of the plumbing on the CPU: DEVICE=cpu WORLDS=16 MIN=0.05 EXTRA="stage.size=tiny" EVAL_EXTRA="num_rollouts=1"
@@ -160,18 +161,35 @@ students)
     outputs/curate_gpu/{manifest.json,report.json,report.md} $(ls outputs/curate_gpu/*.png 2>/dev/null)
   ;;
 expert_ab)
-  clip_folder
+  clip_folder; mkdir -p outputs
+  # AB_CLIPS: one clip = a single expert per variant; several = batched experts (one per clip) per variant
+  read -ra ab_clips <<< "${AB_CLIPS:-${AB_CLIP:-dance__J_ShortDance16_JazzWalk}}"
+  if [ "${#ab_clips[@]}" -gt 1 ]; then
+    mkdir -p ab_clips && head -1 gpu_clips/index.csv > ab_clips/index.csv
+    for c in "${ab_clips[@]}"; do cp "gpu_clips/$c.csv" ab_clips/; grep "^$c.csv," gpu_clips/index.csv >> ab_clips/index.csv; done
+    ab_motion=(motion=ab_clips stage.batched=true)
+  else
+    ab_motion=(motion=gpu_clips/${ab_clips[0]}.csv)
+  fi
   IFS=';' read -ra variants <<< "${VARIANTS:-baseline=true;rewards.only_positive=true;stage.init_noise_std=1.0}"
   i=0
   for v in "${variants[@]}"; do
     overrides=(); [ "$v" = baseline=true ] || read -ra overrides <<< "$v"
-    train stage=expert motion=gpu_clips/${AB_CLIP:-dance__J_ShortDance16_JazzWalk}.csv num_envs=${WORLDS:-4096} \
-      stage.max_iterations=100000 stage.max_minutes=$MIN run_name=expert_ab_$i "${overrides[@]}" > outputs/expert_ab_$i.txt 2>&1 &
+    train stage=expert "${ab_motion[@]}" num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN \
+      run_name=expert_ab_$i "${overrides[@]}" > outputs/expert_ab_$i.txt 2>&1 &
     echo "expert_ab_$i: $v" >> "$OUT/expert_ab_variants.txt"; i=$((i + 1))
   done
   wait
   for f in outputs/expert_ab_*.txt; do echo "== $f"; log 3 < "$f"; done | tee "$OUT/expert_ab_logs.txt"
-  tar czf "$OUT/expert_ab.tgz" outputs/expert_ab_*/{history.json,summary.json}
+  # EVAL=1: every variant's experts under their own training DR and noise (App. H), side by side
+  if [ "${EVAL:-0}" = 1 ]; then
+    for ((j = 0; j < i; j++)); do
+      evaluate checkpoint=outputs/expert_ab_$j/experts out=outputs/expert_ab_$j/eval > outputs/expert_ab_eval_$j.txt 2>&1 &
+    done
+    wait
+    for f in outputs/expert_ab_eval_*.txt; do echo "== $f"; log 14 < "$f"; done | tee -a "$OUT/expert_ab_logs.txt"
+  fi
+  tar czf "$OUT/expert_ab.tgz" outputs/expert_ab_*/{history.json,summary.json} $(ls outputs/expert_ab_*/eval/eval.json 2>/dev/null)
   ;;
 ppo_profile)
   clip_folder

@@ -65,6 +65,13 @@ class RewardsConfig:
     episode of 8 batched experts fell from 20 to 6 steps in the first 2 minutes. False = BeyondMimic."""
     soft_joint_limit_factor: float = 0.9
     """Soft joint limits = mid +- factor * half range (joint_limit term)."""
+    adaptive_std: bool = False
+    """PBHC's adaptive tracking sigmas: per clip, each built-in kernel's std^2 shrinks to the running mean of its
+    error (never grows back, never below adaptive_std_min_ratio x the configured std); envs/adaptive_std.py."""
+    adaptive_std_rate: float = 0.001
+    """EMA rate (per env step) of the per-clip mean kernel error the adaptive sigmas follow."""
+    adaptive_std_min_ratio: float = 0.1
+    """Floor of an adaptive std as a fraction of its configured std."""
 
 
 # ----------------------------------------------------------------------------------------- terminations

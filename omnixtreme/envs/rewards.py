@@ -10,6 +10,7 @@ from typing import Callable
 
 import torch
 
+from omnixtreme.envs.adaptive_std import AdaptiveKernelStd
 from omnixtreme.envs.config import RewardsConfig, RewardTermConfig
 from omnixtreme.envs.state import EnvState
 from omnixtreme.envs import fastmath as fm
@@ -131,7 +132,7 @@ def reward_terms(cfg: RewardsConfig) -> dict[str, RewardTermConfig]:
 class RewardManager:
     """Weighted sum of reward terms with per-term episode sums (all preallocated, no host syncs)."""
 
-    def __init__(self, cfg: RewardsConfig, num_envs: int, dt: float, device):
+    def __init__(self, cfg: RewardsConfig, num_envs: int, dt: float, device, num_clips: int = 1):
         self.cfg = cfg
         self.dt = dt
         self.scale = dt if cfg.scale_by_dt else 1.0
@@ -165,6 +166,11 @@ class RewardManager:
                 self._plan.append(("call", (fn, params)))
         self._kinds = sorted({k for tag, v in self._plan if tag == "kernel" for k in [v[0]]})
         self._std2 = torch.tensor(stds, device=device)
+        self.adaptive = (AdaptiveKernelStd(self._std2, num_clips, cfg.adaptive_std_rate, cfg.adaptive_std_min_ratio)
+                         if cfg.adaptive_std and stds else None)
+        """Per-clip adaptive std^2 of the kernel terms (RewardsConfig.adaptive_std), or None: fixed sigmas."""
+        self._kernel_names = [name for (name, *_), (tag, _) in zip(self.terms, self._plan) if tag == "kernel"]
+        self._zero_clips = torch.zeros(num_envs, dtype=torch.long, device=device)
         self._weights = torch.tensor([w * self.scale for _, _, w, _ in self.terms], device=device)
         self.reward = torch.zeros(num_envs, device=device)
         self.values = torch.zeros(num_envs, len(self.terms), device=device)
@@ -172,15 +178,21 @@ class RewardManager:
         self.episode_sums = torch.zeros(num_envs, len(self.terms), device=device)
         self._logged = torch.zeros(len(self.terms), device=device)
 
-    def compute(self, s: EnvState) -> torch.Tensor:
+    def compute(self, s: EnvState, clip_ids: torch.Tensor | None = None) -> torch.Tensor:
+        """(N,) reward of the step; `clip_ids` (N,) pick each world's adaptive sigmas (default: clip 0)."""
         if not self.terms:
             self.reward.zero_()
             return self.reward
         kernels = None
         if len(self._std2):
             errs = tracking_errors(s, self._kinds)
-            cols = [errs[v[0]] for tag, v in self._plan if tag == "kernel"]
-            kernels = torch.exp(-torch.stack(cols, dim=-1) / self._std2)  # one exp over all kernel terms
+            e = torch.stack([errs[v[0]] for tag, v in self._plan if tag == "kernel"], dim=-1)
+            if self.adaptive is None:
+                kernels = torch.exp(-e / self._std2)  # one exp over all kernel terms
+            else:
+                clips = self._zero_clips if clip_ids is None else clip_ids
+                kernels = torch.exp(-e / self.adaptive.per_world(clips))
+                self.adaptive.update(e, clips)
         cols = []
         for tag, v in self._plan:
             if tag == "kernel":
@@ -204,7 +216,11 @@ class RewardManager:
         mean = (self.episode_sums * d.unsqueeze(1)).sum(0) / n.clamp_min(1.0) / episode_length_s
         self._logged.copy_(torch.where(n > 0, mean, self._logged))
         logged = self._logged.clone()  # rsl-rl keeps every step's dict until it logs: no shared storage
-        return {f"/Episode_Reward/{name}": logged[i] for i, name in enumerate(self.names)}
+        out = {f"/Episode_Reward/{name}": logged[i] for i, name in enumerate(self.names)}
+        if self.adaptive is not None:  # the sigmas in use, mean over clips
+            std = self.adaptive.std2.sqrt().mean(0)
+            out.update({f"/Reward_std/{name}": std[i] for i, name in enumerate(self._kernel_names)})
+        return out
 
     def reset(self, done: torch.Tensor) -> None:
         self.episode_sums.masked_fill_(done.unsqueeze(1), 0.0)

@@ -134,7 +134,7 @@ class TrackingEnv(VecEnv):
 
         # --- managers ---------------------------------------------------------------------------------
         self.sampler = AdaptiveSampler(cfg.sampler, self.clip_num_frames, self.dt, dev, self.generator)
-        self.rewards = RewardManager(cfg.rewards, n, self.dt, dev)
+        self.rewards = RewardManager(cfg.rewards, n, self.dt, dev, num_clips=motion.num_clips)
         self.observations = ObservationManager(cfg.observations, n, self.num_actions, len(tracked),
                                                self.dr_cfg.obs_noise_scale, dev, self.generator)
         com_body = self.dr_cfg.com_body
@@ -485,7 +485,7 @@ class TrackingEnv(VecEnv):
         self.time_outs.copy_(time_out)
         self.reset_buf.copy_(done)
 
-        reward = self.rewards.compute(s)
+        reward = self.rewards.compute(s, self.clip_ids)
         log = self.rewards.episode_log(done, self.cfg.episode_length_s)
         log.update(self._metrics(s, parts, terminated, time_out, bad))
         self.sampler.record_failures(self.clip_ids, self.frame_ids, terminated)

@@ -140,7 +140,8 @@ def learn_within_budget(runner, iterations: int, init_at_random_ep_len: bool) ->
 
 
 SAMPLER_STATE = "sampler_state.pt"
-"""The adaptive start sampler's failure EMA beside the checkpoints (resume goes on with it, not from uniform)."""
+"""The adaptive start sampler's failure EMA (and the adaptive reward sigmas, when on) beside the checkpoints:
+resume goes on with them, not from uniform sampling and the configured sigmas."""
 
 
 def save_training_state(run_dir: Path, history: TrainingHistory, env, iteration: int) -> None:
@@ -148,7 +149,11 @@ def save_training_state(run_dir: Path, history: TrainingHistory, env, iteration:
     from outside (a device call's time limit) resumes with its curve and its start-frame weights."""
     history.write(run_dir / "history.json")
     tmp = run_dir / (SAMPLER_STATE + ".tmp")
-    torch.save({"iteration": iteration, "fail_ema": env.sampler.fail_ema.detach().cpu()}, tmp)
+    state = {"iteration": iteration, "fail_ema": env.sampler.fail_ema.detach().cpu()}
+    adaptive = getattr(getattr(env, "rewards", None), "adaptive", None)
+    if adaptive is not None:
+        state["reward_std"] = adaptive.state_dict()
+    torch.save(state, tmp)
     tmp.replace(run_dir / SAMPLER_STATE)
 
 
@@ -163,6 +168,9 @@ def load_sampler_state(run_dir: Path, env) -> int | None:
               f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
         return None
     env.sampler.fail_ema.copy_(state["fail_ema"].to(env.sampler.fail_ema.device))
+    adaptive = getattr(getattr(env, "rewards", None), "adaptive", None)
+    if adaptive is not None and "reward_std" in state and not adaptive.load_state_dict(state["reward_std"]):
+        print(f"warning: {path}: adaptive reward sigmas saved for other clips or terms; starting from the config's")
     return int(state["iteration"])
 
 
