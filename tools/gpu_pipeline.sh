@@ -79,7 +79,7 @@ experts)
   rm -f "$OUT/install.txt"   # at most 8 files come back; the install went fine if training ran
   ;;
 distill)
-  EXPERTS=${EXPERTS:-outputs/expert_gpu/experts}   # e.g. EXPERTS=data/experts/h100_8clips_12min (the committed ones)
+  EXPERTS=${EXPERTS:-outputs/expert_gpu/experts}   # e.g. EXPERTS=data/experts/h100_8clips_adaptive (the committed ones)
   clip_folder
   evaluate checkpoint=$EXPERTS out=outputs/eval/experts > outputs/eval_experts.txt 2>&1 &
   common=(experts=$EXPERTS num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN

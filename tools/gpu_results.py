@@ -37,6 +37,16 @@ def _num_envs(run: Path) -> int | None:
     return int(yaml.safe_load(config.read_text())["num_envs"]) if config.exists() else None
 
 
+def _train_command(run: Path) -> str | None:
+    """The training command with the overrides the run was launched with (its last call: .hydra/overrides.yaml)."""
+    import yaml
+
+    path = run / ".hydra" / "overrides.yaml"
+    if not path.exists():
+        return None
+    return "python -m omnixtreme.train " + " ".join(str(o) for o in yaml.safe_load(path.read_text()))
+
+
 def _metrics(row: dict) -> dict:
     return {k: row.get(k) for k in ROW_KEYS}
 
@@ -73,7 +83,8 @@ def experts(root: Path, device: str, eval_json: Path | None = None, notes: str =
                 "groups, one clip each), then each evaluated on its own clip",
         "device": device,
         "commands": {"pipeline": PIPELINE.format(phase="experts"),
-                     "train": "python -m omnixtreme.train stage=expert stage.batched=true motion=gpu_clips device=cuda "
+                     "train": _train_command(run) or
+                              "python -m omnixtreme.train stage=expert stage.batched=true motion=gpu_clips device=cuda "
                               f"num_envs={_num_envs(run)} stage.max_iterations=100000 stage.max_minutes={summary.get('max_minutes')} "
                               "run_name=expert_gpu",
                      "eval": ev.get("command") or "python -m omnixtreme.eval checkpoint=outputs/expert_gpu/experts "
@@ -337,8 +348,9 @@ def plot_ab_curves(root: Path, runs: dict, out: Path) -> Path:
     return out
 
 
-def expert_ab(root: Path, device: str) -> tuple[dict, str]:
-    """Single-clip experts trained side by side on one GPU, one per override set (gpu_pipeline.sh expert_ab)."""
+def expert_ab(root: Path, device: str, notes: str = "") -> tuple[dict, str]:
+    """Experts trained side by side on one GPU, one run per override set (gpu_pipeline.sh expert_ab): a single clip
+    or several (batched) per run; with EVAL=1 each run's App. H eval."""
     variants = {}
     for line in (root / "expert_ab_variants.txt").read_text().splitlines():
         name, _, overrides = line.partition(": ")
@@ -348,27 +360,49 @@ def expert_ab(root: Path, device: str) -> tuple[dict, str]:
         run = root / "outputs" / name
         summary, history = _load(run / "summary.json"), _load(run / "history.json")
         it = history["iterations"]
-        clip = next(iter(summary["final_per_clip_mpjpe_mm"]))
         at = lambda minutes: next((r["mpjpe_mm"] for r in it if r["wall_s"] >= 60 * minutes), None)  # noqa: E731
-        rows.append({"run": name, "overrides": overrides, "clip": clip, "iterations": summary["iterations"],
-                     "wall_s": summary["wall_s"], "ppo_env_steps_per_s": summary["ppo_env_steps_per_s"],
-                     "train_mpjpe_mm_at_1min": at(1), "train_mpjpe_mm_at_2min": at(2),
-                     "final_train_mpjpe_mm": summary["final_mpjpe_mm"],
-                     "min_episode_length": min(r["episode_length"] for r in it),
-                     "final_episode_length": it[-1]["episode_length"],
-                     "time_to_50mm_s": summary["time_to_mpjpe_s"]["all"]["50"],
-                     "time_to_40mm_s": summary["time_to_mpjpe_s"]["all"]["40"]})
-    result = {"what": "single-clip PPO experts trained concurrently on one GPU (equal wall-clock), one per "
-                      "override set; training body error = all worlds of the clip, noise and DR on",
-              "device": device, "commands": {"pipeline": PIPELINE.format(phase="expert_ab")}, "runs": rows}
+        row = {"run": name, "overrides": overrides, "clips": list(summary["final_per_clip_mpjpe_mm"]),
+               "iterations": summary["iterations"],
+               "wall_s": summary["wall_s"], "ppo_env_steps_per_s": summary["ppo_env_steps_per_s"],
+               "train_mpjpe_mm_at_1min": at(1), "train_mpjpe_mm_at_2min": at(2),
+               "final_train_mpjpe_mm": summary["final_mpjpe_mm"],
+               "final_train_mpjpe_mm_per_clip": summary["final_per_clip_mpjpe_mm"],
+               "min_episode_length": min(r["episode_length"] for r in it),
+               "final_episode_length": it[-1]["episode_length"],
+               "time_to_50mm_s": summary["time_to_mpjpe_s"]["all"]["50"],
+               "time_to_40mm_s": summary["time_to_mpjpe_s"]["all"]["40"]}
+        if (run / "eval" / "eval.json").exists():
+            ev = _load(run / "eval" / "eval.json")
+            row["eval"] = {"aggregate": {**_metrics(ev["aggregate"]), "median_mpjpe_mm": ev["aggregate"]["median_mpjpe_mm"]},
+                           "clips": {c["clip"]: _metrics(c) for c in ev["clips"]}, "settings": ev["settings"]}
+        rows.append(row)
+    has_eval = any("eval" in r for r in rows)
+    result = {"what": "PPO experts trained concurrently on one GPU (equal wall-clock), one run per override set; "
+                      "training body error = all worlds of the run's clips, noise and DR on",
+              "device": device, "commands": {"pipeline": PIPELINE.format(phase="expert_ab")}, "notes": notes,
+              "runs": rows}
     md = [f"# Expert A/B ({device})", "", f"Reproduce: `{result['commands']['pipeline']}`. {result['what']}.", "",
+          *([notes, ""] if notes else []),
           "| run | overrides | iterations | PPO env steps/s | train err @1 min [mm] | @2 min | final [mm] | "
-          "min / final episode length | time to 50 / 40 mm [s] |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+          "min / final episode length | time to 50 / 40 mm [s] |" + (" eval MPJPE [mm] | eval success [%] |" if has_eval else ""),
+          "|---|---|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if has_eval else "")]
     for r in rows:
+        ev = r.get("eval", {}).get("aggregate")
         md.append(f"| {r['run']} | `{r['overrides']}` | {r['iterations']} | {r['ppo_env_steps_per_s']:,.0f} | "
                   f"{_fmt(r['train_mpjpe_mm_at_1min'])} | {_fmt(r['train_mpjpe_mm_at_2min'])} | "
                   f"{_fmt(r['final_train_mpjpe_mm'])} | {r['min_episode_length']:.1f} / {r['final_episode_length']:.1f} | "
-                  f"{_fmt(r['time_to_50mm_s'], 0)} / {_fmt(r['time_to_40mm_s'], 0)} |")
+                  f"{_fmt(r['time_to_50mm_s'], 0)} / {_fmt(r['time_to_40mm_s'], 0)} |"
+                  + (f" {_fmt(ev and ev['mpjpe_mm'])} | {_fmt(ev and ev['success'], 1, 100.0)} |" if has_eval else ""))
+    clips = rows[0]["clips"] if rows else []
+    if len(clips) > 1:
+        md += ["", "Per clip, final training body error [mm]" + (" / eval MPJPE [mm]" if has_eval else "") + ":", "",
+               "| run | " + " | ".join(clips) + " |", "|---|" + "---:|" * len(clips)]
+        for r in rows:
+            cells = []
+            for c in clips:
+                e = r.get("eval", {}).get("clips", {}).get(c)
+                cells.append(_fmt(r["final_train_mpjpe_mm_per_clip"].get(c)) + (f" / {_fmt(e['mpjpe_mm'])}" if e else ""))
+            md.append(f"| {r['run']} | " + " | ".join(cells) + " |")
     result["_ab_plot"] = (root, variants)
     md += ["", "![A/B curves](expert_ab_curves.png)"]
     return result, "\n".join(md) + "\n"
@@ -394,7 +428,7 @@ def main() -> None:
         result, md = experts(args.root, args.device, args.eval_json, args.notes)
     else:
         result, md = ({"distill": partial(distill, notes=args.notes), "residual": partial(residual, notes=args.notes, sim2sim=args.sim2sim, parity=args.parity),
-                       "expert_ab": expert_ab, "exbody2": partial(exbody2, notes=args.notes)}[args.phase]
+                       "expert_ab": partial(expert_ab, notes=args.notes), "exbody2": partial(exbody2, notes=args.notes)}[args.phase]
                       (args.root, args.device))
     args.out.mkdir(parents=True, exist_ok=True)
     if "_ab_plot" in result:

@@ -137,7 +137,8 @@ def test_hydra_reward_group_and_yaml_joint_ids():
     with initialize_config_dir(config_dir=str(CONFIGS), version_base=None):
         bm = compose("train")
         ex = compose("train", overrides=["reward=exbody2"])
-    assert coerce_config({"rewards": bm.rewards}).rewards == RewardsConfig()
+    # the beyondmimic preset: the dataclass defaults with the adaptive sigmas on
+    assert coerce_config({"rewards": bm.rewards}).rewards == RewardsConfig(adaptive_std=True)
     rewards = coerce_config({"rewards": ex.rewards}).rewards
     assert rewards.body_pos.weight == 0.0 and rewards.extra["joint_pos"].weight == 3.0
     names = load_robot("unitree_g1").joint_names
