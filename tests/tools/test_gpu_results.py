@@ -88,3 +88,33 @@ def test_residual_tables_with_sim2sim_and_parity(tmp_path):
     assert "| **aggregate** | 51.5 | 100.0 | 50.9 | 66.7 |" in md and "5.4e-07" in md and "passed" in md
     data = json.loads((tmp_path / "docs" / "residual.json").read_text())
     assert data["sim2sim"]["seeds"] == 3 and data["parity"]["passed"] and data["notes"] == "A note."
+
+
+def test_experts_train_command_carries_the_runs_overrides(tmp_path):
+    from tools.gpu_results import _train_command
+
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    assert _train_command(run) is None
+    (run / ".hydra" / "overrides.yaml").write_text("- stage=expert\n- rewards.adaptive_std=true\n")
+    assert _train_command(run) == "python -m omnixtreme.train stage=expert rewards.adaptive_std=true"
+
+
+def test_expert_ab_table_with_several_clips_and_evals(tmp_path):
+    (tmp_path / "expert_ab_variants.txt").write_text("expert_ab_0: baseline=true\nexpert_ab_1: rewards.adaptive_std=true\n")
+    for i, (final, ev) in enumerate([(104.2, 93.9), (99.7, 88.6)]):
+        run = tmp_path / "outputs" / f"expert_ab_{i}"
+        run.mkdir(parents=True)
+        (run / "summary.json").write_text(json.dumps({
+            "iterations": 2, "wall_s": 130.0, "ppo_env_steps_per_s": 9e4, "final_mpjpe_mm": final,
+            "final_per_clip_mpjpe_mm": {"walk__a": final, "kick__b": final + 1},
+            "time_to_mpjpe_s": {"all": {"50": None, "40": None}}}))
+        rows = [{"wall_s": w, "mpjpe_mm": m, "episode_length": 20.0} for w, m in ((61.0, 120.0), (125.0, final))]
+        (run / "history.json").write_text(json.dumps({"iterations": rows}))
+        _eval(run / "eval", ev, 0.5)
+    md = _run("expert_ab", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs", "--notes", "why")
+    assert "| expert_ab_1 | `rewards.adaptive_std=true` | 2 |" in md and "| 88.6 | 50.0 |" in md
+    assert "| expert_ab_0 | 104.2 / 93.9 | 105.2 |" in md  # per clip: train / eval where the eval has the clip
+    data = json.loads((tmp_path / "docs" / "expert_ab.json").read_text())
+    assert data["notes"] == "why" and data["runs"][1]["eval"]["aggregate"]["mpjpe_mm"] == 88.6
+    assert (tmp_path / "docs" / "expert_ab_curves.png").stat().st_size > 1000
