@@ -35,6 +35,9 @@ def test_expert_trains_and_resumes(tmp_path):
     assert rows[0]["wall_s"] < rows[1]["wall_s"] < rows[2]["wall_s"]
     state = torch.load(run_dir / "sampler_state.pt")
     assert state["iteration"] == 1 and state["fail_ema"].ndim == 1
+    # the beyondmimic preset's adaptive sigmas: saved per clip x kernel term, shrunk below the configured ones
+    std2 = state["reward_std"]["std2"]
+    assert std2.shape == (1, 6) and (std2 < torch.tensor([0.3, 0.4, 0.3, 0.4, 1.0, 3.14]) ** 2).any()
 
 
 def test_sampler_state_round_trip(tmp_path):
