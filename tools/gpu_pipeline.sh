@@ -45,10 +45,11 @@ train() { python3 -m omnixtreme.train device=$DEVICE "$@"; }
 evaluate() { python3 -m omnixtreme.eval device=$DEVICE $EVAL_EXTRA "$@"; }
 log() { tr '\r' '\n' | grep -v "^Warp\|^Module\|^$" | tail -n "${1:-8}"; }
 
-clip_folder() {  # gpu_clips/: the chosen clips and their index rows (fps)
-  mkdir -p gpu_clips
-  head -1 shared_motions/index.csv > gpu_clips/index.csv
-  for c in $CLIPS; do cp "shared_motions/$c.csv" gpu_clips/; grep "^$c.csv," shared_motions/index.csv >> gpu_clips/index.csv; done
+clip_folder() {  # clip_folder [folder [clips...]]: the clips (default $CLIPS) and their index rows (fps) in gpu_clips/
+  local dest=${1:-gpu_clips}; shift $(( $# > 0 ? 1 : 0 )); local clips=${*:-$CLIPS}
+  mkdir -p "$dest"
+  head -1 shared_motions/index.csv > "$dest/index.csv"
+  for c in $clips; do cp "shared_motions/$c.csv" "$dest/"; grep "^$c.csv," shared_motions/index.csv >> "$dest/index.csv"; done
 }
 
 case "$PHASE" in
@@ -165,8 +166,7 @@ expert_ab)
   # AB_CLIPS: one clip = a single expert per variant; several = batched experts (one per clip) per variant
   read -ra ab_clips <<< "${AB_CLIPS:-${AB_CLIP:-dance__J_ShortDance16_JazzWalk}}"
   if [ "${#ab_clips[@]}" -gt 1 ]; then
-    mkdir -p ab_clips && head -1 gpu_clips/index.csv > ab_clips/index.csv
-    for c in "${ab_clips[@]}"; do cp "gpu_clips/$c.csv" ab_clips/; grep "^$c.csv," gpu_clips/index.csv >> ab_clips/index.csv; done
+    clip_folder ab_clips "${ab_clips[@]}"
     ab_motion=(motion=ab_clips stage.batched=true)
   else
     ab_motion=(motion=gpu_clips/${ab_clips[0]}.csv)

@@ -26,10 +26,9 @@ class AdaptiveKernelStd:
         if not 0.0 < min_ratio <= 1.0:
             raise ValueError(f"rewards.adaptive_std_min_ratio must lie in (0, 1], got {min_ratio}")
         self.rate = float(rate)
-        self.configured = std2.clone()  # (K,) std^2 of the config: the ceiling, and where the EMA starts
         self.floor = std2 * min_ratio**2
-        self.std2 = std2.expand(num_clips, -1).clone()  # (C, K)
-        self.ema = self.std2.clone()
+        self.std2 = std2.expand(num_clips, -1).clone()  # (C, K), from the configured std^2 (its ceiling: min only)
+        self.ema = self.std2.clone()  # the running means start at the configured std^2 too
 
     def per_world(self, clip_ids: torch.Tensor) -> torch.Tensor:
         """(N, K) std^2 of every world's clip."""
