@@ -104,3 +104,7 @@ def test_batched_experts_one_process(tmp_path):
     for path in summary["experts"].values():
         meta = json.loads(Path(path).with_suffix(".json").read_text())
         assert meta["obs_dim"] == 160 and meta["motion"].endswith(".csv")
+    # one row of adaptive reward sigmas per clip, each moved by its own clip's worlds (the env passes clip ids)
+    std2 = torch.load(tmp_path / "expert_synthetic" / "sampler_state.pt")["reward_std"]["std2"]
+    configured = torch.tensor([0.3, 0.4, 0.3, 0.4, 1.0, 3.14]) ** 2
+    assert std2.shape == (6, 6) and (std2 < configured).any(1).all()

@@ -26,16 +26,16 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from omnixtreme.eval.metrics import rotate_bodies  # noqa: E402
 from omnixtreme.eval.runner import EvalSettings, eval_env_config  # noqa: E402
-from omnixtreme.utils.math import quat_apply, quat_conjugate, yaw_quat  # noqa: E402
+from omnixtreme.utils.math import quat_conjugate, yaw_quat  # noqa: E402
 
 LAGS = range(-3, 4)
 
 
 def heading_frame(pos: torch.Tensor, anchor_pos: torch.Tensor, anchor_quat: torch.Tensor) -> torch.Tensor:
     """(N, B, 3) body positions relative to the anchor, in the anchor's heading (yaw) frame."""
-    q = quat_conjugate(yaw_quat(anchor_quat)).unsqueeze(1).expand(*pos.shape[:-1], 4)
-    return quat_apply(q, pos - anchor_pos.unsqueeze(1))
+    return rotate_bodies(quat_conjugate(yaw_quat(anchor_quat)), pos - anchor_pos.unsqueeze(1))
 
 
 def breakdown(checkpoint: str, motion: str, rollouts: int = 8, steps: int = 500, dr: str = "none") -> dict:
