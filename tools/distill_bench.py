@@ -72,7 +72,6 @@ def bench_student(kind: str, size: str, device: str, batch_size: int, steps: int
                        "inference_steps_per_s": rollout_batch / act_s, "loss_after": loss}
         print(f"{kind:4s} {label}: {rows[label]['train_samples_per_s']:,.0f} train samples/s, "
               f"{rows[label]['inference_steps_per_s']:,.0f} inference steps/s (batch {rollout_batch})", flush=True)
-        del student, optimizer
     torch.set_float32_matmul_precision("highest")
     params = sum(p.numel() for p in build_student(kind, dict(model_cfg)).parameters())
     return {"parameters": params, "obs_dim": obs_dim, **rows}
