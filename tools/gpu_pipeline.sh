@@ -201,13 +201,15 @@ bench)
   # BENCH_VARIANTS / TESTS=0 / PROFILE=0: a shorter call when device time is short
   [ "${TESTS:-1}" = 0 ] || PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 python3 -m pytest -q -p no:cacheprovider tests/sim/test_bench_and_cuda.py \
     tests/envs/test_graphed_step.py tests/algorithms/test_ppo_cuda_graph.py 2>&1 | tail -15 | tee "$OUT/gpu_tests.txt"
-  # compile off / on and the expert stage's observation groups, in one call; most wanted first (a call cut by its
+  # compile off / on and the expert stage's observation groups, in one call (a variant listed twice: a repeat,
+  # bench_<name>_r2.json); most wanted first (a call cut by its
   # time limit still returns what is in $OUT). ';'-separated override sets. +observations.groups=[policy,critic]: the env as the expert stage (and mjlab's
   # tracking task) runs it, without the distillation student's 1504-D history group the default env also computes
   IFS=';' read -ra variants <<< "${BENCH_VARIANTS:-compile=false;compile=true;compile=true +observations.groups=[policy,critic]}"
   for v in "${variants[@]}"; do
     read -ra overrides <<< "$v"
     name=$(echo "$v" | tr -d '+[]' | tr '=, ' '___' | sed 's/observations.groups/groups/; s/sim\.//g')
+    n=1; base=$name; while [ -e "$OUT/bench_$name.json" ]; do n=$((n + 1)); name=${base}_r$n; done  # repeats of a variant
     python3 -m omnixtreme.bench device=cuda "num_worlds=[${WORLDS:-8192}]" "env_graph_modes=[true]" steps=100 \
       motion=shared_motions "${overrides[@]}" out="$OUT/bench_$name.json" 2>&1 | log 4
   done
