@@ -494,7 +494,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
                       "median_param_rel_error": (float(np.median(e)) if (e := [r["param_rel_error"] for r in eff
                                                  if r["concealed"] == k and "param_rel_error" in r]) else None)}
                   for k in FLOATING_EFFECTS if any(r["concealed"] == k for r in eff)}
-    device = f"CPU, 2 cores (shared), classic MuJoCo, replay on {REPLAY_THREADS} processes"
+    device = f"CPU, 2 cores (shared), classic MuJoCo, replay on {REPLAY_THREADS} threads"
     result = {"command": command, "device": device,
               "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
               "per_effect": per_effect, "cases": rows,

@@ -15,6 +15,7 @@ wxyz world orientation, base_linvel world frame [m/s], base_angvel body frame [r
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import mujoco
@@ -25,7 +26,6 @@ from omnixtreme.mismatch.plant import Plant, PlantConfig
 from omnixtreme.mismatch.recording import Recording, RecordingError
 from omnixtreme.mismatch.replay import (ReplayConfig, ReplayResult, effect_delay, sensor_offset, threads_ok,
                                         window_starts)
-from omnixtreme.mismatch.replay_workers import WindowWorkers, fork_available
 
 BASE_KEYS = ("base_pos", "base_quat", "base_linvel", "base_angvel")
 BASE_DOFS = ("base_x", "base_y", "base_z", "base_rot_x", "base_rot_y", "base_rot_z")
@@ -33,9 +33,10 @@ BASE_DOFS = ("base_x", "base_y", "base_z", "base_rot_x", "base_rot_y", "base_rot
 MASS_BODIES = ("torso_link", "pelvis", "left_wrist_yaw_link", "right_wrist_yaw_link")
 """Bodies a `mass_offset` is searched on (a payload on the torso or the pelvis, an object in a hand)."""
 REPLAY_THREADS = 2
-"""Processes a floating replay splits its windows over: this one and REPLAY_THREADS - 1 forked workers
-(`replay_workers`; MuJoCo 4.0.1's bindings hold the GIL in mj_step, so threads only took turns). With the floor
-contacts mj_step is ~85 % of a window's time, so a second core pays; the predictions are the same bit for bit."""
+"""Threads a floating replay splits its windows over (one MjData each; MuJoCo releases the GIL in mj_step). With
+the floor contacts mj_step is ~85 % of a window's time (cProfile of a walking diagnosis: 49.6 of 58.2 s in
+simulate_full), so unlike the gantry replay a second thread pays on 2 cores: one replay of a 12-s walking
+recording's 29 windows 0.138 -> 0.085 s, the same predictions bit for bit."""
 NOISE_GROUPS = ("q", "qd", "base_pos", "base_rot", "base_linvel", "base_angvel")
 UNIT_NOISE = {"q": 2e-4, "qd": 1e-2, "base_pos": 2e-4, "base_rot": 1e-3, "base_linvel": 1e-2, "base_angvel": 1e-2}
 """Noise levels of the perturbed twins [rad, rad/s, m, rad, m/s, rad/s]; statistics are linear in the variances."""
@@ -306,12 +307,9 @@ class FloatingReplayer:
         self.twin_cache: dict = {}
         """Twins' window start states by noise seed (`floating_diagnose._twin_floor`): one estimate per group."""
         self.qpos, self.qvel = self.estimated(qpos, qvel) if estimate else (qpos, qvel)
-        self.processes = max(1, self.cfg.threads or REPLAY_THREADS) if fork_available() else 1
-        """This process + forked workers (started by the first replay that can use them)."""
-        self._data = mujoco.MjData(m)
-        self._workers: WindowWorkers | None = None
-        self.worker_requests = 0
-        """Window shares sent to the workers so far (tests, profiling)."""
+        threads = max(1, self.cfg.threads or REPLAY_THREADS)
+        self._datas = [mujoco.MjData(m) for _ in range(threads)]
+        self._pool = ThreadPoolExecutor(threads - 1) if threads > 1 else None
         idx = self.starts[:, None] + np.arange(1, self.W + 1)[None]
         self.idx = idx
         self.ref_quat = quat[self.starts]
@@ -359,7 +357,7 @@ class FloatingReplayer:
         (nw, nq), (nw, nv): a perturbed twin)."""
         effects = [e for e in effects if not e.is_null()]
         windows = np.arange(len(self.starts)) if windows is None else np.asarray(windows)
-        plant, rec, J = self.plant, self.rec, self.rec.q.shape[1]
+        plant, rec, J, d = self.plant, self.rec, self.rec.q.shape[1], self.plant.cfg.decimation
         plant.apply_model_edits(effects)
         targets = self._targets(effect_delay(effects, J))
         offset = sensor_offset(effects, J)
@@ -370,47 +368,25 @@ class FloatingReplayer:
         qpos0 = qpos0.copy()
         qpos0[:, plant.qpos_ids] -= offset
         out_p, out_v = np.empty((len(windows), self.W, plant.model.nq)), np.empty((len(windows), self.W, plant.model.nv))
-        # windows are independent (each resets its MjData): split over the processes, this one taking the first share
-        n_par = min(self.processes, len(windows)) if threads_ok(plant, effects) else 1
+
+        def work(data, rows):
+            for i in rows:
+                k0 = self.starts[windows[i]]
+                sl = slice(k0, k0 + self.W)
+                out_p[i], out_v[i] = plant.simulate_full(data, qpos0[i], qvel0[i], targets[k0 * d:(k0 + self.W) * d],
+                                                         rec.kp[sl], rec.kd[sl], self.tau_ff[sl], effects, d,
+                                                         start_tick=k0)
+
+        # windows are independent (each resets its MjData): split over the threads, this one taking the first share
+        n_par = len(self._datas) if self._pool is not None and len(windows) > 1 and threads_ok(plant, effects) else 1
         chunks = np.array_split(np.arange(len(windows)), n_par)
-        if n_par > 1:
-            if self._workers is None:
-                self._workers = WindowWorkers(self._serve, self.processes - 1)
-            for k, rows in enumerate(chunks[1:]):
-                self._workers.submit(k, (effects, windows, rows, qpos0, qvel0))
-            self.worker_requests += n_par - 1
-        try:
-            out_p[chunks[0]], out_v[chunks[0]] = self._simulate(self._data, effects, windows, chunks[0], qpos0, qvel0,
-                                                                targets)
-        finally:  # collect every share, also when this one failed: an unread answer would be the next call's
-            for k, rows in enumerate(chunks[1:]):
-                out_p[rows], out_v[rows] = self._workers.result(k)
+        jobs = [self._pool.submit(work, data, rows) for data, rows in zip(self._datas[1:], chunks[1:])]
+        work(self._datas[0], chunks[0])
+        for job in jobs:
+            job.result()
         out_p[..., plant.qpos_ids] += offset
         plant.apply_model_edits([])
         return out_p, out_v
-
-    def _simulate(self, data, effects, windows, rows, qpos0, qvel0, targets) -> tuple[np.ndarray, np.ndarray]:
-        """Predictions (len(rows), W, nq), (len(rows), W, nv) of windows[rows] from the start states qpos0 (sensor
-        offsets already removed) / qvel0, under `effects` (model edits applied, delayed `targets`)."""
-        plant, rec, d = self.plant, self.rec, self.plant.cfg.decimation
-        out_p, out_v = np.empty((len(rows), self.W, plant.model.nq)), np.empty((len(rows), self.W, plant.model.nv))
-        for n, i in enumerate(rows):
-            k0 = self.starts[windows[i]]
-            sl = slice(k0, k0 + self.W)
-            out_p[n], out_v[n] = plant.simulate_full(data, qpos0[i], qvel0[i], targets[k0 * d:(k0 + self.W) * d],
-                                                     rec.kp[sl], rec.kd[sl], self.tau_ff[sl], effects, d, start_tick=k0)
-        return out_p, out_v
-
-    def _serve(self, request) -> tuple[np.ndarray, np.ndarray]:
-        """A worker's share of `predict` (runs in the forked process, on its copy of this replayer)."""
-        effects, windows, rows, qpos0, qvel0 = request
-        J = self.rec.q.shape[1]
-        self.plant.apply_model_edits(effects)
-        offset = sensor_offset(effects, J)
-        for e in effects:
-            if hasattr(e, "prepare"):
-                e.prepare(self.rec.q - offset)
-        return self._simulate(self._data, effects, windows, rows, qpos0, qvel0, self._targets(effect_delay(effects, J)))
 
     def run(self, effects=(), windows: np.ndarray | None = None, start=None) -> ReplayResult:
         windows = np.arange(len(self.starts)) if windows is None else np.asarray(windows)

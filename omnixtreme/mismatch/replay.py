@@ -25,8 +25,8 @@ class ReplayConfig:
     window_s: float = 1.0
     """Length of one open-loop window [s]."""
     threads: int | None = None
-    """Workers (one MjData each); None: the replayer's default (gantry 1 thread: without contacts mj_step is
-    cheap and the numpy PD law, which holds the GIL, dominates; floating `floating.REPLAY_THREADS` processes)."""
+    """Worker threads (one MjData each); None: the replayer's default (gantry 1: without contacts mj_step is
+    cheap and the numpy PD law, which holds the GIL, dominates; floating `floating.REPLAY_THREADS`)."""
     max_windows: int | None = None
     """At most this many windows, spread evenly over the recording (None: all; floating replay only, see
     `DiagnoseConfig.floating_max_windows`)."""

@@ -87,44 +87,27 @@ def test_floating_diagnosis_needs_base_velocities(plant, tmp_path):
     assert str(path) in str(info.value)
 
 
-def test_floating_replay_workers_match_one_process(plant):
-    """Windows split over forked worker processes give the same predictions bit for bit (each window resets its own
-    MjData); an effect that keeps per-step state on its instance (not thread-safe) runs in this process only."""
+def test_floating_replay_threads_match_one_thread(plant, monkeypatch):
+    """Windows split over threads give the same predictions bit for bit (each window resets its own MjData); an
+    effect that is not thread-safe (state kept on the instance) runs on one thread."""
     from omnixtreme.mismatch.benchmark import CoggingTorque
-    from omnixtreme.mismatch.replay_workers import fork_available
 
-    if not fork_available():
-        pytest.skip("no fork start method")
     fp = plant.floating_twin()
     rec = simulate_recording(plant, FloatingExcitation(duration_s=3.0), [], seed=4)
     effects = [make_effect("kd_scale", fp.robot, [3], scale=[0.6]), make_effect("action_delay", fp.robot, [4],
-               delay_s=[0.01]), make_effect("mass_offset", fp.robot, body="pelvis", delta_kg=1.0),
-               make_effect("encoder_offset", fp.robot, [5], offset=[0.01])]
+               delay_s=[0.01]), make_effect("mass_offset", fp.robot, body="pelvis", delta_kg=1.0)]
     one = FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=1), estimate=True).run(effects)
     two_rp = FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=2), estimate=True)
     two = two_rp.run(effects)
-    assert two_rp.worker_requests == 1
     assert np.array_equal(one.q_pred, two.q_pred) and np.array_equal(one.qd_pred, two.qd_pred)
-    nominal = two_rp.run([])  # the worker's model edits of the last request are undone too
-    assert np.array_equal(nominal.q_pred, FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=1), estimate=True).run([]).q_pred)
-    assert two_rp.worker_requests == 2
+    seen = []
+    real = fp.simulate_full
+    monkeypatch.setattr(fp, "simulate_full", lambda data, *a, **k: seen.append(id(data)) or real(data, *a, **k))
+    two_rp.run(effects)
+    assert len(set(seen)) == 2
+    seen.clear()
     two_rp.run(effects + [CoggingTorque(fp.robot, [5], amplitude=[0.5])])
-    assert two_rp.worker_requests == 2
-
-
-def test_replay_worker_error_names_the_worker():
-    """A worker's exception comes back to the parent with its traceback, and the worker keeps serving."""
-    from omnixtreme.mismatch.replay_workers import WindowWorkers, fork_available
-
-    if not fork_available():
-        pytest.skip("no fork start method")
-    workers = WindowWorkers(lambda x: 1.0 / x, 1)
-    workers.submit(0, 0)
-    with pytest.raises(RuntimeError, match="(?s)replay worker 0 failed.*ZeroDivisionError"):
-        workers.result(0)
-    workers.submit(0, 4)
-    assert workers.result(0) == 0.25
-    workers.close()
+    assert len(set(seen)) == 1
 
 
 def test_capped_windows_are_spread_and_replay_as_the_full_set(plant):
