@@ -13,34 +13,28 @@ import argparse
 import json
 import platform
 import sys
-import time
 from dataclasses import asdict
 
 import torch
 
 from omnixtreme.policies.flow import FlowConfig
 from omnixtreme.policies.student import MLPStudentConfig, build_student
-from omnixtreme.stages.distill_utils import bf16_autocast, gradient_steps
+from omnixtreme.stages.distill_utils import Timer, bf16_autocast, gradient_steps, inference_benchmark
 from omnixtreme.stages.replay import ReplayBuffer
 
 # (label, torch.set_float32_matmul_precision, bf16 autocast)
 PRECISIONS = (("fp32", "highest", False), ("tf32", "high", False), ("bf16", "high", True))
 
 
-def synchronize(device: str) -> None:
-    if torch.device(device).type == "cuda":
-        torch.cuda.synchronize()
-
-
 def timed(fn, device: str, repeats: int) -> float:
     """Seconds per call of fn after one warm-up call."""
     fn()
-    synchronize(device)
-    start = time.perf_counter()
+    timer = Timer(device)
+    timer.start("call")
     for _ in range(repeats):
         fn()
-    synchronize(device)
-    return (time.perf_counter() - start) / repeats
+    timer.stop("call")
+    return timer.read()["call"] / repeats
 
 
 def bench_student(kind: str, size: str, device: str, batch_size: int, steps: int, rollout_batch: int,
@@ -59,17 +53,12 @@ def bench_student(kind: str, size: str, device: str, batch_size: int, steps: int
         student.train()
         train_s = timed(lambda: gradient_steps(student, optimizer, buffer, steps, batch_size, 1.0, bf16), device,
                         repeats)
-        student.eval()
-
-        @torch.no_grad()
-        def act():
-            with bf16_autocast(device, bf16):
-                student.act(obs)
-
-        act_s = timed(act, device, repeats)
+        with bf16_autocast(device, bf16):  # the distill runner's own inference timing, here under each precision
+            inference = inference_benchmark(student, obs, repeats)["student_inference_steps_per_s"]
+        student.train()
         loss = float(gradient_steps(student, optimizer, buffer, 1, batch_size, 1.0, bf16))
         rows[label] = {"train_samples_per_s": steps * batch_size / train_s,
-                       "inference_steps_per_s": rollout_batch / act_s, "loss_after": loss}
+                       "inference_steps_per_s": inference, "loss_after": loss}
         print(f"{kind:4s} {label}: {rows[label]['train_samples_per_s']:,.0f} train samples/s, "
               f"{rows[label]['inference_steps_per_s']:,.0f} inference steps/s (batch {rollout_batch})", flush=True)
     torch.set_float32_matmul_precision("highest")
