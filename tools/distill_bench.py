@@ -62,8 +62,7 @@ def bench_student(kind: str, size: str, device: str, batch_size: int, steps: int
         print(f"{kind:4s} {label}: {rows[label]['train_samples_per_s']:,.0f} train samples/s, "
               f"{rows[label]['inference_steps_per_s']:,.0f} inference steps/s (batch {rollout_batch})", flush=True)
     torch.set_float32_matmul_precision("highest")
-    params = sum(p.numel() for p in build_student(kind, dict(model_cfg)).parameters())
-    return {"parameters": params, "obs_dim": obs_dim, **rows}
+    return {"parameters": sum(p.numel() for p in student.parameters()), "obs_dim": obs_dim, **rows}
 
 
 def main(argv=None) -> dict:
@@ -76,6 +75,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", required=True, help="JSON file")
     args = parser.parse_args(argv)
+    for name in ("batch_size", "steps", "rollout_batch", "repeats"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
     result = {"device": torch.cuda.get_device_name(0) if args.device.startswith("cuda") else platform.processor()
               or "cpu", "torch": torch.__version__, "size": args.size, "batch_size": args.batch_size,
               "gradient_steps": args.steps, "rollout_batch": args.rollout_batch,

@@ -5,6 +5,8 @@ import math
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tools"))
 
 import distill_bench  # noqa: E402
@@ -23,3 +25,10 @@ def test_tiny_bench_writes_every_precision(tmp_path):
             assert row["train_samples_per_s"] > 0 and row["inference_steps_per_s"] > 0
             assert math.isfinite(row["loss_after"])
         assert result[kind]["bf16_train_speedup_vs_fp32"] > 0
+
+
+def test_non_positive_counts_are_refused_before_anything_is_written(tmp_path):
+    out = tmp_path / "bench.json"
+    with pytest.raises(SystemExit):
+        distill_bench.main(["--device", "cpu", "--size", "tiny", "--repeats", "0", "--out", str(out)])
+    assert not out.exists()
