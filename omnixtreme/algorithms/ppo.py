@@ -13,7 +13,7 @@ gather by a static index buffer, losses, backward, gradient clip, the device lea
 (`capturable`) and the loss sums - is captured once as a CUDA graph and replayed for every mini-batch after
 (torch.cuda.graph's whole-network capture). The first three mini-batches of the first update run eagerly on a
 side stream (the warm-up capture needs: Adam state, cuBLAS workspaces); the graph is captured again when the
-storage's tensors move. Observation normalisers reassign their `_std` on update: `_pin_buffers` copies the new
+storage's tensors move, when parameters are frozen or unfrozen, or when the learning-rate schedule changes. Observation normalisers reassign their `_std` on update: `_pin_buffers` copies the new
 values back into the tensors the graph reads.
 
 Configs that need the host anyway (multi-GPU all-reduce of the KL, RND, symmetry, recurrent models) run rsl-rl's
@@ -145,10 +145,15 @@ class SyncFreePPO(PPO):
         return indices(self.num_mini_batches, self.num_learning_epochs)
 
     def _graph_sources_key(self) -> tuple:
+        """What the captured graph depends on besides tensor values: the storage it gathers from, which
+        parameters take gradients (a graph captured with a frozen actor never updates it, even after the
+        actor is unfrozen: the residual stage's critic warm-up) and the learning-rate schedule (branched on
+        in Python while capturing)."""
         src = self._sources()
         tensors = [*src["observations"].values(), src["actions"], src["values"], src["returns"],
                    src["old_log_prob"], *src["old_params"]]
-        return tuple(t.data_ptr() for t in tensors)
+        trainable = tuple(p.requires_grad for model in (self.actor, self.critic) for p in model.parameters())
+        return tuple(t.data_ptr() for t in tensors), trainable, self.schedule, self.desired_kl
 
     def _graphed_step(self, src: dict, idx: torch.Tensor, warm: list) -> None:
         """Replay the captured mini-batch step on `idx`; capture it first when needed (after warm-up)."""
@@ -202,7 +207,7 @@ class SyncFreePPO(PPO):
         graphed = self.graph_update
         if graphed and self._graph is not None:
             if self._graph_key != self._graph_sources_key():
-                self._graph = None  # the storage moved: capture again
+                self._graph = None  # the storage, the trainable parameters or the schedule changed: capture again
             else:
                 self._graph_adv.copy_(src["advantages"])
         warm: list = []

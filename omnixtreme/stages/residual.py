@@ -24,6 +24,7 @@ its own worlds and its own copy of the frozen base; rank 0 writes.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import torch
@@ -150,6 +151,9 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     if rest > 0 and not stopped_by_budget:
         stopped_by_budget = learn_within_budget(runner, rest, init_at_random_ep_len=warm == 0)
         change["actor_change_ppo"] = _max_change(before, actor)
+        if change["actor_change_ppo"] == 0.0:  # a frozen actor's update (e.g. a stale CUDA graph) must not pass silently
+            warnings.warn("residual: PPO ran but the actor's weights did not change; the residual is its init",
+                          stacklevel=1)
     bar.close()
     data_parallel = distributed.summary(env.num_envs, runner.alg.actor, runner.alg.critic)
     if not distributed.is_main():

@@ -130,3 +130,17 @@ def test_cuda_graph_update_is_configured_per_stage_and_only_on_cuda():
     alg = filled_algorithm(SyncFreePPO, 1e-2, cuda_graph_update=True)
     assert alg.sync_free and not alg.graph_update  # CPU: the eager host-free update
     assert set(alg.update()) == {"value", "surrogate", "entropy"}
+
+
+def test_graph_key_changes_when_parameters_are_frozen_or_the_schedule_changes():
+    # a CUDA graph captured while the actor was frozen (residual critic warm-up) would never update it again
+    alg = filled_algorithm(SyncFreePPO, 1e-2)
+    key = alg._graph_sources_key()
+    assert alg._graph_sources_key() == key
+    alg.actor.requires_grad_(False)
+    frozen = alg._graph_sources_key()
+    assert frozen != key
+    alg.actor.requires_grad_(True)
+    assert alg._graph_sources_key() == key
+    alg.schedule = "fixed"
+    assert alg._graph_sources_key() != key

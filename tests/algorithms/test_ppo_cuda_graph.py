@@ -94,3 +94,29 @@ def test_resume_recaptures():
     alg.update()
     assert alg._graph is not None and torch.isfinite(parameters(alg)).all()
     assert WARMUP_MINI_BATCHES < alg.num_learning_epochs * alg.num_mini_batches
+
+
+def test_unfreezing_the_actor_recaptures_the_graph():
+    """The residual stage's critic warm-up: updates with the actor frozen and a fixed rate, then PPO on both.
+    The graph captured during the warm-up has no actor step; it must be captured again once the actor trains."""
+    graphed, obs = make(True, False)
+    eager, _ = make(False, False)
+    for alg in (graphed, eager):
+        alg.actor.requires_grad_(False)
+        alg.schedule = "fixed"
+    actor_before = torch.cat([p.detach().flatten() for p in graphed.actor.parameters()]).clone()
+    for it in range(5):
+        if it == 2:
+            for alg in (graphed, eager):
+                alg.actor.requires_grad_(True)
+                alg.schedule = "adaptive"
+        rollout(graphed, obs, seed=20 + it)
+        rollout(eager, obs, seed=20 + it)
+        torch.manual_seed(200 + it)
+        graphed.update()
+        torch.manual_seed(200 + it)
+        eager.update()
+        assert graphed.learning_rate == pytest.approx(eager.learning_rate, rel=1e-5), it
+        torch.testing.assert_close(parameters(graphed), parameters(eager), rtol=1e-4, atol=1e-5)
+    actor_after = torch.cat([p.detach().flatten() for p in graphed.actor.parameters()])
+    assert (actor_after - actor_before).abs().max() > 1e-4
