@@ -24,6 +24,7 @@
 set -uo pipefail
 PHASE=${1:?phase: experts | distill | residual | teacher | students | bench | ppo_profile | expert_ab}
 OUT=${OUT:-gpu_out}; mkdir -p "$OUT"
+mkdir -p outputs   # a fresh source snapshot (git archive) has none; every phase logs into it
 MIN=${MIN:-6}
 DEVICE=${DEVICE:-cuda}; EXTRA=${EXTRA:-}; EVAL_EXTRA=${EVAL_EXTRA:-}   # EXTRA: distill / residual overrides
 EXPERT_EXTRA=${EXPERT_EXTRA:-}; TEACHER_EXTRA=${TEACHER_EXTRA:-}             # overrides of the experts / teacher phases
@@ -106,7 +107,9 @@ distill)
   ;;
 residual)
   clip_folder
-  base=outputs/distill_flow_gpu
+  # BASE: the flow student (run folder or student_<it>.pt; default: the distill phase's run on this machine), e.g. a
+  # slim copy an earlier distill call returned, carried in .gpuF/ on a fresh machine
+  base=${BASE:-outputs/distill_flow_gpu}
   common=(base=$base motion=gpu_clips num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN
           stage.critic_warmup_iterations=${WARMUP:-20} stage.save_interval=100 $EXTRA)
   train stage=residual "${common[@]}" run_name=residual_full > outputs/residual_full.txt 2>&1 &
@@ -115,7 +118,9 @@ residual)
   train stage=residual "${common[@]}" stage.power_penalty=false run_name=residual_no_power > outputs/residual_no_power.txt 2>&1 &
   wait
   # Tab. IV: every row under the actuation-aware plant (envelope + friction) and aggressive DR
-  for r in distill_flow_gpu residual_full residual_no_motor residual_no_dr residual_no_power; do
+  evaluate checkpoint=$base actuator=envelope dr=aggressive out=outputs/eval_res/distill_flow_gpu \
+    > outputs/evalres_distill_flow_gpu.txt 2>&1 &
+  for r in residual_full residual_no_motor residual_no_dr residual_no_power; do
     evaluate checkpoint=outputs/$r actuator=envelope dr=aggressive out=outputs/eval_res/$r > outputs/evalres_$r.txt 2>&1 &
   done
   # Tab. II row "+ residual": the clips' own training conditions (as the other Tab. II rows)
