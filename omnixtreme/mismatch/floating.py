@@ -70,6 +70,14 @@ def quat_exp(r: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(a / 2), np.where(a > 1e-12, axis * np.sin(a / 2), r / 2)], -1)
 
 
+def _as_slice(ids: np.ndarray):
+    """A slice for contiguous indices (a view, no gather), else the indices."""
+    ids = np.asarray(ids)
+    if len(ids) and np.all(np.diff(ids) == 1):
+        return slice(int(ids[0]), int(ids[-1]) + 1)
+    return ids
+
+
 class FloatingPlant(Plant):
     """The nominal plant on the floor: the scene's free joint and floor kept (same robot, actuator, step)."""
 
@@ -118,14 +126,21 @@ class FloatingPlant(Plant):
                 e.warm_start(state, start_tick)
         n_out = S // record_every
         qpos_out, qvel_out = np.empty((n_out, self.model.nq)), np.empty((n_out, self.model.nv))
-        qi, di = self.qpos_ids, self.dof_ids
+        qi, di = _as_slice(self.qpos_ids), _as_slice(self.dof_ids)
+        model, qpos, qvel, ctrl, step = self.model, data.qpos, data.qvel, data.ctrl, mujoco.mj_step
+        # this loop is most of a floating diagnosis (~0.6 M substeps for 60 s): without effects the nominal law
+        # writes straight into ctrl from views of the state; effects get copies (they may edit q in place)
+        nominal = not effects and self._torch_actuator is None
         for s in range(S):
             k = s // record_every
-            data.ctrl[:] = self.actuator_torque(data.qpos[qi], data.qvel[di], targets[s], kp[k], kd[k], tau_ff[k],
-                                                effects, state)
-            mujoco.mj_step(self.model, data)
+            if nominal:
+                self.pd_torque(qpos[qi], qvel[di], targets[s], kp[k], kd[k], tau_ff[k], out=ctrl)
+            else:
+                ctrl[:] = self.actuator_torque(qpos[qi].copy(), qvel[di].copy(), targets[s], kp[k], kd[k], tau_ff[k],
+                                               effects, state)
+            step(model, data)
             if (s + 1) % record_every == 0:
-                qpos_out[k], qvel_out[k] = data.qpos, data.qvel
+                qpos_out[k], qvel_out[k] = qpos, qvel
         return qpos_out, qvel_out
 
 

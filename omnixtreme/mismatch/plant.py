@@ -107,14 +107,19 @@ class Plant:
         for e in effects:
             e.edit_model(self.model, self.dof_ids)
 
+    def pd_torque(self, q, qd, q_target, kp, kd, tau_ff, out: np.ndarray | None = None) -> np.ndarray:
+        """The nominal motor law: PD plus feed-forward, clipped to the effort limit (into `out` if given)."""
+        # minimum/maximum: np.clip's dispatch overhead dominates on 29-element arrays (called every substep)
+        tau = kp * (q_target - q) - kd * qd + tau_ff
+        return np.minimum(np.maximum(tau, self._neg_limit, out=tau), self.effort_limit, out=out)
+
     def actuator_torque(self, q, qd, q_target, kp, kd, tau_ff, effects: list[Effect], state: dict) -> np.ndarray:
         """The motor law of one substep: nominal PD (or the configured model) modified by the effects."""
         for e in effects:
             q = e.sensed(q, state)
             kp, kd = e.gains(kp, kd)
         if self._torch_actuator is None:
-            # minimum/maximum: np.clip's dispatch overhead dominates on 29-element arrays (called every substep)
-            tau = np.minimum(np.maximum(kp * (q_target - q) - kd * qd + tau_ff, self._neg_limit), self.effort_limit)
+            tau = self.pd_torque(q, qd, q_target, kp, kd, tau_ff)
         else:
             import torch
 

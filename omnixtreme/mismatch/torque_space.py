@@ -289,18 +289,42 @@ def floating_response(fp, qpos: np.ndarray, qvel: np.ndarray, rec: Recording, ti
     of one physics step, soft contacts and the implicit integrator included) at every substep of the nominal
     one-tick prediction from the measured start, closed with the PD law read at every substep (ctrl = kp
     (target - q) - kd qd): x_{s+1} = (A_s - B_s K) x_s + B_s dtau_s. Frozen over the tick they are wrong: the
-    contact forces of a measured (noisy) start relax within the first substep."""
+    contact forces of a measured (noisy) start relax within the first substep.
+
+    Every tick starts from reset data (as a replay window does), so the ticks are independent: they run in
+    REPLAY_THREADS chunks (MuJoCo releases the GIL), with the same result for any chunking."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from omnixtreme.mismatch.floating import REPLAY_THREADS
+
+    ticks = np.asarray(ticks)
+    nv, J, d = fp.model.nv, len(fp.dof_ids), fp.cfg.decimation
+    rows = nv + fp.vel_cols
+    G = np.empty((len(ticks), d, len(rows), J))
+    Phi = np.empty((len(ticks), len(rows), 2 * nv))
+    tau_ff = rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q)
+    targets = fp.substep_targets(rec.t, rec.q_target, np.zeros(J))
+    chunks = [c for c in np.array_split(np.arange(len(ticks)), REPLAY_THREADS) if len(c)]
+    work = lambda c: _floating_response_chunk(fp, qpos, qvel, rec, ticks, c, targets, tau_ff, eps, G, Phi)  # noqa: E731
+    if len(chunks) == 1:
+        work(chunks[0])
+    else:
+        with ThreadPoolExecutor(len(chunks)) as pool:
+            list(pool.map(work, chunks))
+    return G, Phi
+
+
+def _floating_response_chunk(fp, qpos, qvel, rec, ticks, idx, targets, tau_ff, eps, G, Phi) -> None:
+    """`floating_response` of ticks[idx] into G[idx], Phi[idx] (own MjData and buffers: one thread each)."""
     m, data = fp.model, mujoco.MjData(fp.model)
     nv, J, d = m.nv, len(fp.dof_ids), fp.cfg.decimation
     rows = nv + fp.vel_cols
     A, B = np.zeros((2 * nv, 2 * nv)), np.zeros((2 * nv, m.nu))
-    G = np.empty((len(ticks), d, len(rows), J))
-    Phi = np.empty((len(ticks), len(rows), 2 * nv))
     K = np.zeros((J, 2 * nv))
-    tau_ff = rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q)
-    targets = fp.substep_targets(rec.t, rec.q_target, np.zeros(J))
     Cs, Bs = [None] * d, [None] * d
-    for i, k in enumerate(ticks):
+    for i in idx:
+        k = ticks[i]
+        mujoco.mj_resetData(m, data)
         data.qpos[:], data.qvel[:] = qpos[k], qvel[k]
         K[np.arange(J), fp.dof_ids] = rec.kp[k]
         K[np.arange(J), nv + fp.dof_ids] = rec.kd[k]
@@ -317,7 +341,6 @@ def floating_response(fp, qpos: np.ndarray, qvel: np.ndarray, rec: Recording, ti
             G[i, s] = (x @ Bs[s])[rows]
             x = x @ Cs[s]
         Phi[i] = x[rows]
-    return G, Phi
 
 
 SMOOTHED_BASE = 0.25
