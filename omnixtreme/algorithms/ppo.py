@@ -13,8 +13,9 @@ gather by a static index buffer, losses, backward, gradient clip, the device lea
 (`capturable`) and the loss sums - is captured once as a CUDA graph and replayed for every mini-batch after
 (torch.cuda.graph's whole-network capture). The first three mini-batches of the first update run eagerly on a
 side stream (the warm-up capture needs: Adam state, cuBLAS workspaces); the graph is captured again when the
-storage's tensors move, when parameters are frozen or unfrozen, or when the learning-rate schedule changes. Observation normalisers reassign their `_std` on update: `_pin_buffers` copies the new
-values back into the tensors the graph reads.
+storage's tensors move, when parameters are frozen or unfrozen, or when the learning-rate schedule changes.
+Observation normalisers reassign their `_std` on update: `_pin_buffers` copies the new values back into the
+tensors the graph reads.
 
 Configs that need the host anyway (multi-GPU all-reduce of the KL, RND, symmetry, recurrent models) run rsl-rl's
 own update unchanged; mixed precision runs the host-free update eagerly (autocast's cast cache does not belong
