@@ -148,8 +148,7 @@ def tick_signals(plant: Plant, rec: Recording) -> TickSignals:
     target = plant.substep_targets(rec.t, rec.q_target, np.zeros(J)).reshape(T, d, J)[:-1]
     kp, kd = rec.kp[:-1, None], rec.kd[:-1, None]
     tau_ff = (rec.get("tau_ff") if rec.get("tau_ff") is not None else np.zeros_like(rec.q))[:-1, None]
-    lim = plant.effort_limit
-    tau_pd = np.clip(kp * (target - q) - kd * qd + tau_ff, -lim, lim)
+    tau_pd = plant.pd_torque(q, qd, target, kp, kd, tau_ff)
     mass, bias = mass_and_bias(plant, rec.q[:-1], rec.qd[:-1])
     return TickSignals(q, qd, qdd, target, kp, kd, tau_pd, mass, bias)
 
@@ -330,8 +329,7 @@ def _floating_response_chunk(fp, qpos, qvel, rec, ticks, idx, targets, tau_ff, e
         K[np.arange(J), nv + fp.dof_ids] = rec.kd[k]
         for s in range(d):
             q, v = data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids]
-            data.ctrl[:] = np.clip(rec.kp[k] * (targets[k * d + s] - q) - rec.kd[k] * v + tau_ff[k],
-                                   -fp.effort_limit, fp.effort_limit)
+            fp.pd_torque(q, v, targets[k * d + s], rec.kp[k], rec.kd[k], tau_ff[k], out=data.ctrl)
             mujoco.mj_forward(m, data)
             mujoco.mjd_transitionFD(m, data, eps, 0, A, B, None, None)
             Cs[s], Bs[s] = A - B @ K, B.copy()
