@@ -5,7 +5,7 @@
 #             from the last checkpoint of an earlier call on the same warm machine; EVAL=1: their eval after)
 #   distill   eval of the experts ($EXPERTS, default outputs/expert_gpu/experts) + flow DAgger, MLP DAgger and
 #             multi-motion PPO side by side ($MIN each), evals
-#   residual  residual PPO ablations on the flow student side by side ($MIN each), evals under the envelope,
+#   residual  residual PPO ablations on the flow student ($BASE, default the distill phase's run) side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and on
 #             with the expert stage's observation groups policy + critic only; BENCH_VARIANTS), then
