@@ -4,7 +4,7 @@
 #   experts   batched PPO experts, one per clip of $CLIPS, in one process, for $MIN minutes (RESUME=1: go on
 #             from the last checkpoint of an earlier call on the same warm machine; EVAL=1: their eval after)
 #   distill   eval of the experts ($EXPERTS, default outputs/expert_gpu/experts) + flow DAgger, MLP DAgger and
-#             multi-motion PPO side by side ($MIN each), evals
+#             multi-motion PPO side by side ($MIN each; RUNS= a subset of "flow mlp ppo"), evals
 #   residual  residual PPO ablations on the flow student ($BASE, default the distill phase's run) side by side ($MIN each), evals under the envelope,
 #             a slim fp16 copy of the full residual checkpoint (split in parts) for ONNX export on the CPU
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and on
@@ -82,28 +82,42 @@ experts)
   ;;
 distill)
   EXPERTS=${EXPERTS:-outputs/expert_gpu/experts}   # e.g. EXPERTS=data/experts/h100_8clips_adaptive (the committed ones)
+  RUNS=${RUNS:-"flow mlp ppo"}   # a subset (e.g. RUNS=flow: the flow student alone on the card) skips the experts' eval
   clip_folder
-  evaluate checkpoint=$EXPERTS out=outputs/eval/experts > outputs/eval_experts.txt 2>&1 &
+  [ "$RUNS" = "flow mlp ppo" ] && evaluate checkpoint=$EXPERTS out=outputs/eval/experts > outputs/eval_experts.txt 2>&1 &
   common=(experts=$EXPERTS num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN
           stage.buffer_size=2000000 stage.buffer_dtype=float16 stage.batch_size=4096 stage.gradient_steps=32
           stage.beta_decay_iterations=30 stage.save_interval=100 $EXTRA)
-  train stage=distill "${common[@]}" stage.student=flow run_name=distill_flow_gpu > outputs/distill_flow.txt 2>&1 &
-  train stage=distill "${common[@]}" stage.student=mlp run_name=distill_mlp_gpu > outputs/distill_mlp.txt 2>&1 &
-  train stage=expert motion=gpu_clips num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN \
-    stage.save_interval=100 run_name=ppo_multi_gpu > outputs/ppo_multi.txt 2>&1 &
+  runs=()
+  for r in $RUNS; do
+    case $r in
+    flow|mlp) train stage=distill "${common[@]}" stage.student=$r run_name=distill_${r}_gpu > outputs/distill_$r.txt 2>&1 &
+              runs+=(distill_${r}_gpu) ;;
+    ppo) train stage=expert motion=gpu_clips num_envs=${WORLDS:-4096} stage.max_iterations=100000 stage.max_minutes=$MIN \
+           stage.save_interval=100 run_name=ppo_multi_gpu > outputs/ppo_multi.txt 2>&1 &
+         runs+=(ppo_multi_gpu) ;;
+    *) echo "RUNS: unknown run '$r' (flow | mlp | ppo)"; exit 2 ;;
+    esac
+  done
   wait
-  for r in distill_flow_gpu distill_mlp_gpu ppo_multi_gpu; do
+  for r in "${runs[@]}"; do
     evaluate checkpoint=outputs/$r out=outputs/eval/$r > outputs/eval_$r.txt 2>&1 &
   done
   wait
-  for f in outputs/{eval_experts,distill_flow,distill_mlp,ppo_multi,eval_*_gpu}.txt; do echo "== $f"; log 6 < "$f"; done \
-    | tee "$OUT/distill_logs.txt"
-  tar czf "$OUT/distill_gpu.tgz" outputs/eval outputs/{distill_flow_gpu,distill_mlp_gpu}/{history.json,summary.json} \
-    outputs/ppo_multi_gpu/{history.json,summary.json,experts,.hydra}
+  for f in outputs/{eval_experts,distill_flow,distill_mlp,ppo_multi,eval_*_gpu}.txt; do
+    [ -f "$f" ] && { echo "== $f"; log 6 < "$f"; }
+  done | tee "$OUT/distill_logs.txt"
+  keep=(); for r in "${runs[@]}"; do
+    case $r in ppo_multi_gpu) keep+=(outputs/$r/{history.json,summary.json,experts,.hydra}) ;;
+               *) keep+=(outputs/$r/{history.json,summary.json}) ;; esac
+  done
+  tar czf "$OUT/distill_gpu.tgz" outputs/eval "${keep[@]}"
   # the flow student itself (fp16, ~33 MB, in parts) for ONNX export, latency and sim2sim on the CPU
-  slim=$(python3 tools/slim_checkpoint.py outputs/distill_flow_gpu outputs/distill_flow_slim | tee -a "$OUT/distill_logs.txt" \
-    | sed 's/.* -> \(.*\) (.*/\1/')
-  split -b 15M "$slim" "$OUT/flow_$(basename "$slim").part-"   # rejoin: cat flow_<name>.part-* > <run>/<name>
+  if [ -d outputs/distill_flow_gpu ]; then
+    slim=$(python3 tools/slim_checkpoint.py outputs/distill_flow_gpu outputs/distill_flow_slim | tee -a "$OUT/distill_logs.txt" \
+      | sed 's/.* -> \(.*\) (.*/\1/')
+    split -b 15M "$slim" "$OUT/flow_$(basename "$slim").part-"   # rejoin: cat flow_<name>.part-* > <run>/<name>
+  fi
   ;;
 residual)
   clip_folder
