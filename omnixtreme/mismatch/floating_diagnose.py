@@ -478,10 +478,11 @@ joint is fitted and its best tried. Seed-31 standing case 5: the shoulder's 11.6
 claimed nothing on the 4 clean controls and the 3 misses (their tried candidates, all 0.3-22 mrad offsets, gain
 <= 7 %); each try costs one joint's fits (~6 s standing) and a twin floor, only where the earlier ones failed."""
 FALLBACK_JOINTS = 2
-"""Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`). It ranks by the cost
-a first-order step removes, in floor units, which favours stance-leg joints whose start-estimate error a step can
-partly absorb: a standing G1's shoulder with a 12-ms delay (5 floor units, the old cost threshold's first pick)
-ranked 4th and went unnamed."""
+"""Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`). It ranks by the
+whitened cost a first-order step removes: unwhitened (the cost in floor units), it favoured the stance-leg joints
+whose start-state noise a step can partly absorb (seed-31 standing: the left ankle pitch's viscous friction 5th
+behind knees, ankle rolls and a hip roll at 668-915 floor units, a clean control's right knee at 975; whitened
+the ankle is first at 35, the clean control's best joint 12, as the maximum of 145 chi-square draws should be)."""
 EXCESS_MIN_COST = 1.5
 """A per-joint claim's share removed above the floor (`excess_gain`) counts only where its joint's held-out cost
 without it is at least this many floor units (the level at which the fallback once flagged joints): just above
@@ -497,31 +498,66 @@ SCREEN_STEP = 0.02
 """Finite-difference step of the linear screen, as a share of the parameter's admissible range."""
 
 
-def _screen_scores(rp, robot, effs, cur, train, floor, joints) -> np.ndarray:
+FALLBACK_MIN_WHITENED = 25.0
+"""A fallback candidate is tried only where its whitened gain (chi-square with one degree of freedom on a clean
+joint; `_replay_joint_fallback`) reaches this: on a clean 6-s standing recording the best of the linear screen's
+145 directions scored 16. Among those that reach it the training replay BIC ranks (ranked by the whitened gain
+itself, a fitted Coulomb friction of 0.16 N m, which removed 14,400 floor units along a whiter direction, beat
+the concealed viscous friction b = 1.35, which removed 17,500: seed-33 standing case 6). The rule keeps the small
+encoder offsets that a standing leg's start-state noise favours out of the tries (seed-31 case 6: a -1.1 mrad
+offset on the hip, claimed in place of its viscous friction)."""
+SCREEN_TWINS = 8
+"""Noise-only residual samples (`_noise_residuals`) that whiten the linear screen's score (`_screen_scores`)."""
+
+
+def _noise_residuals(rp, var: dict, effects, cur, windows, samples: int = SCREEN_TWINS, seed: int = 11) -> np.ndarray:
+    """(samples, n) replay residuals in floor units that sensor noise alone leaves on `windows`: twins of their
+    start states with the calibrated noise of every group at once, replayed with `effects` against the same model's
+    prediction from the measured starts (`cur`), plus the compared measurement's own noise on every DOF."""
+    J, T = rp.rec.q.shape[1], rp.rec.num_ticks
+    rng = np.random.default_rng(seed)
+    own = {"q": 6 + np.arange(J), "base_pos": np.arange(3), "base_rot": np.arange(3, 6)}
+    out = []
+    for _ in range(samples):
+        noise = {g: rng.normal(0.0, np.sqrt(var[g]), (T, group_width(g, J))) for g in NOISE_GROUPS}
+        res = rp.run(effects, windows, rp.twin_starts(windows, noise)).q_pred - cur.q_pred
+        for g, cols in own.items():
+            res[..., cols] += rng.normal(0.0, np.sqrt(var[g]), res[..., cols].shape)
+        out.append(res.ravel())
+    return np.stack(out)
+
+
+def _screen_scores(rp, robot, effs, cur, train, floor, joints, noise=None) -> np.ndarray:
     """Per joint, the training windows' replay cost (sum of squares in floor units) that the best first-order step
     of one SCREEN_EFFECTS effect on it would remove (Gauss-Newton: (J.r)^2 / J.J, one finite-difference replay
     per joint and effect; one-sided parameters only in their admissible direction). It ranks the joints for the
     replay fallback by what a model change on them can explain, which needs no calibrated floor: where the twin
     floor overestimates what noise leaves (walking: a few windows whose contact timing the noise tips dominate
     it), a mismatched stance ankle sat below it and a threshold on its cost never flagged it.
+    `noise` ((samples, n) noise-only residuals in floor units, `_noise_residuals`): the score is whitened, (J.r)^2
+    over what noise alone gives, mean((J.e)^2) (at least J.J): a score test that is chi-square with one degree of
+    freedom for every joint on a clean recording. Unwhitened, a stance ankle pitch, along which the start-state
+    noise grows through the stance, outranks every other joint on clean data too.
     `cur`: the replay of the training windows with the claims so far; `effs(claims)`: the effects with more."""
     from omnixtreme.mismatch.fit import Claim
 
     r = (cur.res_q / floor).ravel()
+    e = None if noise is None else noise / np.tile(floor, noise.shape[1] // len(floor))
     out = np.zeros(len(joints))
-    for e in SCREEN_EFFECTS:
-        spec = LIBRARY[e].specs[0]
+    for eff in SCREEN_EFFECTS:
+        spec = LIBRARY[eff].specs[0]
         for k, j in enumerate(joints):
-            probe = make_effect(e, robot, [int(j)])
+            probe = make_effect(eff, robot, [int(j)])
             blo, bhi = probe.bounds()
             lo, hi, null = float(blo[0, j]), float(bhi[0, j]), float(probe.null_params()[0, j])
             h = SCREEN_STEP * (hi - lo)
-            res = (rp.run(effs([Claim(e, int(j), {spec.name: null + h})]), train).res_q / floor).ravel()
+            res = (rp.run(effs([Claim(eff, int(j), {spec.name: null + h})]), train).res_q / floor).ravel()
             jac = (res - r) / h
             jj, jr = float(jac @ jac), float(jac @ r)
             if jj <= 0 or (null <= lo and -jr / jj <= 0):
                 continue
-            out[k] = max(out[k], jr * jr / jj)
+            denom = jj if e is None else max(jj, float(np.mean((e @ jac) ** 2)))
+            out[k] = max(out[k], jr * jr / denom)
     return out
 
 
@@ -556,13 +592,14 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     """Replay-based per-joint fallback (double stance): in double stance a leg joint's torque error becomes an
     internal force between the legs, so the one-tick torque map drowns it in noise, while the 0.4-s window replay
     sees it. On the FALLBACK_JOINTS joints without a claim that the linear screen ranks first (`_screen_scores`:
-    the training replay cost a first-order step of an effect on the joint removes; a threshold on the joint's cost
-    in floor units missed a walking G1's ankle kd_scale 0.36 and hip kp_scale 1.29, both below an overestimated
-    floor), each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
+    the whitened training replay cost a first-order step of an effect on the joint removes; a threshold on the
+    joint's cost in floor units missed a walking G1's ankle kd_scale 0.36 and hip kp_scale 1.29, both below an
+    overestimated floor), each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
     replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). The candidates are ranked by their
-    training replay BIC (per DOF, as every floating claim rule; a BIC of the 35 DOFs' pooled cost dilutes one
-    joint's evidence ~35-fold: -1 for the seed-31 shoulder delay whose own joint's BIC was -83) and the best is
-    claimed only under the floating rules (where it fails, the best candidate of each further joint is tried, up
+    whitened gain (the cost they remove over how much more than white noise the sensor noise varies along the
+    change they make: by training replay BIC, a 1-5 mrad encoder offset, which moves a standing leg along its
+    start-state noise, came first on most screened joints, clean ones included, and hid the joint's true effect)
+    and the best is claimed only under the floating rules (where it fails, the best candidate of each further joint is tried, up
     to FALLBACK_MAX_JOINTS joints in the screen's order): training and held-out replay BIC both need it, it removes
     >= min_heldout_gain of its joint's held-out residual (above the floor, or `ratio_gain`), and its 95 % interval
     (held-out replay sandwich, clustered by window) excludes the null value.
@@ -583,17 +620,35 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     cur_costs = joint_costs(cur, floor)
     claimed = {c.joint for c in joint_claims}
     free = [j for j in range(len(names)) if j not in claimed]
-    score = _screen_scores(rp, robot, lambda cl: effs(joint_claims + cl), cur, train, floor, free)
+    noise = _noise_residuals(rp, var, effs(joint_claims), cur, train)
+    score = _screen_scores(rp, robot, lambda cl: effs(joint_claims + cl), cur, train, floor, free, noise)
+    r0 = (cur.res_q / floor).ravel()
+    e0 = noise / np.tile(floor, noise.shape[1] // len(floor))
     order = [free[k] for k in np.argsort(-score) if score[k] > 0][:FALLBACK_MAX_JOINTS]
-    diag.notes.append("replay fallback: linear screen, training replay cost a first-order step removes (floor "
-                      "units): " + ", ".join(f"{names[free[k]]} {score[k]:.0f}" for k in np.argsort(-score)[:4]))
+    diag.notes.append("replay fallback: linear screen, whitened training replay cost a first-order step removes "
+                      "(chi-square, 1 dof, on clean data): "
+                      + ", ".join(f"{names[free[k]]} {score[k]:.0f}" for k in np.argsort(-score)[:4]))
     if not order:
         return [], []
     n = n_eff(len(train))
     less = None
 
+    def whitened_gain(claim) -> float:
+        """The training replay cost `claim` removes (floor units) over the factor by which sensor noise alone
+        varies along the residual change it makes more than white noise would (`_noise_residuals`): the linear
+        screen's whitened score at the fitted value, a chi-square statistic on a clean joint. An encoder offset's
+        change lies along the start-state noise (50-340x white on a standing leg), so by its raw cost or BIC it
+        came first on most screened joints, clean ones included."""
+        res = (rp.run(effs(joint_claims + [claim]), train).res_q / floor).ravel()
+        delta = res - r0
+        dd = float(delta @ delta)
+        if dd <= 0:
+            return 0.0
+        return float(r0 @ r0 - res @ res) / max(1.0, float(np.mean((e0 @ delta) ** 2)) / dd)
+
     def fit_joint(j):
-        """Every FALLBACK_EFFECTS effect fitted on joint j: [(training replay BIC, Claim)], best first."""
+        """Every FALLBACK_EFFECTS effect fitted on joint j whose `whitened_gain` reaches FALLBACK_MIN_WHITENED:
+        [(training replay BIC, Claim, whitened gain)], best BIC first."""
         out = []
         for e in FALLBACK_EFFECTS:
             pname = LIBRARY[e].specs[0].name
@@ -617,16 +672,21 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
                                   options={"xatol": 1e-3 * (hi - lo), "maxiter": 10})
             v = float(sol.x) if sol.fun < vals[i] else float(grid[i])
             bic = float(n * np.sum(np.log(costs(v) / cur_costs)) + np.log(n))
-            out.append((bic, Claim(e, int(j), {pname: v})))
+            claim = Claim(e, int(j), {pname: v})
+            gain = whitened_gain(claim)
             mine.append({"joint": names[j], "effect": e, "delta_bic": bic, "heldout_gain": float("nan"),
-                         "params": {pname: v}, "chosen": False})
+                         "whitened_gain": gain, "params": {pname: v}, "chosen": False})
             diag.candidates.append(mine[-1])
+            if gain >= FALLBACK_MIN_WHITENED:
+                out.append((bic, claim, gain))
+            else:
+                low.append(f"{e} on {names[j]} ({gain:.0f})")
         return sorted(out, key=lambda o: o[0])
 
     # the first FALLBACK_JOINTS joints are fitted together and their candidates ranked by training BIC; where the
     # best fails the claim rules, the best candidate of each further joint is tried in turn (the next one fitted,
     # the screen's next joint, only then), up to FALLBACK_MAX_JOINTS joints
-    options, mine = [], []
+    options, mine, low = [], [], []
     for j in order[:FALLBACK_JOINTS]:
         options += fit_joint(j)
     options.sort(key=lambda o: o[0])
@@ -636,8 +696,11 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
                           f"are hard to tell apart (training replay BIC {options[0][0]:.0f} vs {options[1][0]:.0f})")
     queue = [o for k, o in enumerate(options) if o[1].joint not in {p[1].joint for p in options[:k]}]
     pending = order[FALLBACK_JOINTS:]
-    while queue:
-        bic, c = queue.pop(0)
+    while queue or pending:
+        if not queue:
+            queue = fit_joint(pending.pop(0))[:1]
+            continue
+        bic, c, _ = queue.pop(0)
         if bic >= -cfg.delta_bic:
             diag.notes.append(f"replay fallback: best candidate {c.effect} {c.params} on {names[c.joint]} not "
                               f"claimed (training replay BIC {bic:.0f})")
@@ -646,8 +709,9 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
             got = _fallback_claim(fp, rp, var, effs, joint_claims, c, less, train, held, floor, cfg, diag, mine)
             if got:
                 return got
-        if not queue and pending:
-            queue = fit_joint(pending.pop(0))[:1]
+    if low:
+        diag.notes.append(f"replay fallback: not tried, whitened gain below {FALLBACK_MIN_WHITENED:g} (noise alone "
+                          "moves the replay that much along the change): " + ", ".join(low))
     return [], []
 
 

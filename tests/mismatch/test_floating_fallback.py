@@ -102,7 +102,7 @@ def test_linear_screen_ranks_the_mismatched_joint_first():
     """The fallback's linear screen (one finite-difference replay per joint and effect, Gauss-Newton cost a step
     removes) puts the concealed knee first without any threshold on its cost against the floor."""
     from omnixtreme.mismatch.fit import build_effects
-    from omnixtreme.mismatch.floating_diagnose import _screen_scores
+    from omnixtreme.mismatch.floating_diagnose import _noise_residuals, _screen_scores
 
     plant = Plant()
     joint = "left_knee_joint"
@@ -110,10 +110,33 @@ def test_linear_screen_ranks_the_mismatched_joint_first():
                              [make_effect("kp_scale", plant.robot, [joint], scale=0.6)], seed=22)
     fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
     joints = np.arange(len(rec.joint_names))
-    score = _screen_scores(rp, plant.robot, lambda cl: build_effects(plant.robot, cl), rp.run([], train), train,
-                           floor, joints)
+    effs, cur = (lambda cl: build_effects(plant.robot, cl)), rp.run([], train)
+    score = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
     assert rec.joint_names[int(np.argmax(score))] == joint
     assert score.max() > 3 * np.sort(score)[-2]
+    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, _noise_residuals(rp, var, [], cur, train))
+    assert rec.joint_names[int(np.argmax(whitened))] == joint
+    assert whitened.max() > 3 * np.sort(whitened)[-2]
+    print("screen", np.sort(score)[-3:], "whitened", np.sort(whitened)[-3:])
+
+
+def test_whitened_screen_is_a_chi_square_test_on_a_clean_recording():
+    """On a recording without a concealed effect the whitened screen score of every joint is a chi-square draw
+    with one degree of freedom (the best of 29 joints x 5 effects ~10), while the raw cost a step removes puts the
+    stance legs' joints, along which the start-state noise grows, at many times that."""
+    from omnixtreme.mismatch.fit import build_effects
+    from omnixtreme.mismatch.floating_diagnose import _noise_residuals, _screen_scores
+
+    plant = Plant()
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=6.0), [], seed=22)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    joints = np.arange(len(rec.joint_names))
+    effs, cur = (lambda cl: build_effects(plant.robot, cl)), rp.run([], train)
+    raw = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
+    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, _noise_residuals(rp, var, [], cur, train))
+    print("clean: raw", np.sort(raw)[-3:], "whitened", np.sort(whitened)[-3:])
+    assert whitened.max() < 40
+    assert raw.max() > 3 * whitened.max()
 
 
 def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(monkeypatch):
@@ -128,9 +151,10 @@ def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(m
     ranking = [20, 3, 11, 25, 0]  # screen order; the last one is beyond FALLBACK_MAX_JOINTS
     score = np.zeros(len(rec.joint_names))
     score[ranking] = np.arange(len(ranking), 0, -1)
-    monkeypatch.setattr(fd, "_screen_scores", lambda *a, **k: score[a[-1]])
+    monkeypatch.setattr(fd, "_screen_scores", lambda rp, robot, effs, cur, train, floor, joints, noise=None: score[joints])
     monkeypatch.setattr(fd, "FALLBACK_EFFECTS", ("kp_scale",))
     monkeypatch.setattr(cfg, "delta_bic", -1e9)  # every candidate is significant enough to be tested
+    monkeypatch.setattr(fd, "FALLBACK_MIN_WHITENED", -np.inf)
     tried = []
 
     def claim(fp, rp, var, effs, joint_claims, c, *args):
@@ -145,3 +169,23 @@ def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(m
     monkeypatch.setattr(fd, "_fallback_claim", lambda *a: tried.append(a[5].joint))
     assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
     assert tried[2:] == ranking[2:fd.FALLBACK_MAX_JOINTS] and len(tried) == fd.FALLBACK_MAX_JOINTS
+
+
+def test_fallback_tries_no_candidate_whose_whitened_gain_noise_alone_reaches(monkeypatch):
+    """On a clean recording every fitted candidate's whitened gain stays below FALLBACK_MIN_WHITENED, so none is
+    tried even where its training replay BIC would pass (the small encoder offsets that a standing leg's
+    start-state noise favours)."""
+    import omnixtreme.mismatch.floating_diagnose as fd
+
+    plant = Plant()
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=3.0), [], seed=7)
+    fp, rp, var, train, held, floor, cfg, diag = _fallback_inputs(plant, rec)
+    monkeypatch.setattr(fd, "FALLBACK_EFFECTS", ("kp_scale", "encoder_offset"))
+    monkeypatch.setattr(cfg, "delta_bic", -1e9)
+    tried = []
+    monkeypatch.setattr(fd, "_fallback_claim", lambda *a: tried.append(a[5]))
+    assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
+    assert tried == []
+    gains = [c["whitened_gain"] for c in diag.candidates if "whitened_gain" in c]
+    assert len(gains) == 2 * fd.FALLBACK_MAX_JOINTS and max(gains) < fd.FALLBACK_MIN_WHITENED
+    assert any("not tried, whitened gain below" in n for n in diag.notes)
