@@ -511,9 +511,10 @@ SCREEN_TWINS = 8
 
 
 def _noise_residuals(rp, var: dict, effects, cur, windows, samples: int = SCREEN_TWINS, seed: int = 11) -> np.ndarray:
-    """(samples, n) replay residuals in floor units that sensor noise alone leaves on `windows`: twins of their
-    start states with the calibrated noise of every group at once, replayed with `effects` against the same model's
-    prediction from the measured starts (`cur`), plus the compared measurement's own noise on every DOF."""
+    """(samples, n) replay residuals (raw: divide by the floor per DOF) that sensor noise alone leaves on `windows`,
+    flattened as `cur.res_q`: twins of their start states with the calibrated noise of every group at once,
+    replayed with `effects` against the same model's prediction from the measured starts (`cur`), plus the compared
+    measurement's own noise on every DOF."""
     J, T = rp.rec.q.shape[1], rp.rec.num_ticks
     rng = np.random.default_rng(seed)
     own = {"q": 6 + np.arange(J), "base_pos": np.arange(3), "base_rot": np.arange(3, 6)}
@@ -534,7 +535,7 @@ def _screen_scores(rp, robot, effs, cur, train, floor, joints, noise=None) -> np
     replay fallback by what a model change on them can explain, which needs no calibrated floor: where the twin
     floor overestimates what noise leaves (walking: a few windows whose contact timing the noise tips dominate
     it), a mismatched stance ankle sat below it and a threshold on its cost never flagged it.
-    `noise` ((samples, n) noise-only residuals in floor units, `_noise_residuals`): the score is whitened, (J.r)^2
+    `noise` ((samples, n) noise-only residuals, `_noise_residuals`): the score is whitened, (J.r)^2
     over what noise alone gives, mean((J.e)^2) (at least J.J): a score test that is chi-square with one degree of
     freedom for every joint on a clean recording. Unwhitened, a stance ankle pitch, along which the start-state
     noise grows through the stance, outranks every other joint on clean data too.
@@ -595,12 +596,14 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     the whitened training replay cost a first-order step of an effect on the joint removes; a threshold on the
     joint's cost in floor units missed a walking G1's ankle kd_scale 0.36 and hip kp_scale 1.29, both below an
     overestimated floor), each FALLBACK_EFFECTS effect is fitted on that joint by the training windows'
-    replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). The candidates are ranked by their
-    whitened gain (the cost they remove over how much more than white noise the sensor noise varies along the
-    change they make: by training replay BIC, a 1-5 mrad encoder offset, which moves a standing leg along its
-    start-state noise, came first on most screened joints, clean ones included, and hid the joint's true effect)
-    and the best is claimed only under the floating rules (where it fails, the best candidate of each further joint is tried, up
-    to FALLBACK_MAX_JOINTS joints in the screen's order): training and held-out replay BIC both need it, it removes
+    replay (grid + scipy minimize_scalar, bounded, as the whole-body mass fit). A candidate is tried only where its
+    whitened gain (the cost it removes over how much more than white noise the sensor noise varies along the change
+    it makes) reaches FALLBACK_MIN_WHITENED: by training replay BIC alone, a 1-5 mrad encoder offset, which moves a
+    standing leg along its start-state noise, came first on most screened joints, clean ones included, and hid the
+    joint's true effect. Those that reach it are ranked by their training replay BIC (per DOF, as every floating
+    claim rule; a BIC of the 35 DOFs' pooled cost dilutes one joint's evidence ~35-fold) and the best is claimed
+    only under the floating rules (where it fails, the best candidate of each further joint is tried, up to
+    FALLBACK_MAX_JOINTS joints in the screen's order): training and held-out replay BIC both need it, it removes
     >= min_heldout_gain of its joint's held-out residual (above the floor, or `ratio_gain`), and its 95 % interval
     (held-out replay sandwich, clustered by window) excludes the null value.
 

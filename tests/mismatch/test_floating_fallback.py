@@ -114,7 +114,8 @@ def test_linear_screen_ranks_the_mismatched_joint_first():
     score = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
     assert rec.joint_names[int(np.argmax(score))] == joint
     assert score.max() > 3 * np.sort(score)[-2]
-    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, _noise_residuals(rp, var, [], cur, train))
+    noise = _noise_residuals(rp, var, [], cur, train)
+    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, noise)
     assert rec.joint_names[int(np.argmax(whitened))] == joint
     assert whitened.max() > 3 * np.sort(whitened)[-2]
     print("screen", np.sort(score)[-3:], "whitened", np.sort(whitened)[-3:])
@@ -133,7 +134,8 @@ def test_whitened_screen_is_a_chi_square_test_on_a_clean_recording():
     joints = np.arange(len(rec.joint_names))
     effs, cur = (lambda cl: build_effects(plant.robot, cl)), rp.run([], train)
     raw = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
-    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, _noise_residuals(rp, var, [], cur, train))
+    noise = _noise_residuals(rp, var, [], cur, train)
+    whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, noise)
     print("clean: raw", np.sort(raw)[-3:], "whitened", np.sort(whitened)[-3:])
     assert whitened.max() < 40
     assert raw.max() > 3 * whitened.max()
@@ -151,7 +153,8 @@ def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(m
     ranking = [20, 3, 11, 25, 0]  # screen order; the last one is beyond FALLBACK_MAX_JOINTS
     score = np.zeros(len(rec.joint_names))
     score[ranking] = np.arange(len(ranking), 0, -1)
-    monkeypatch.setattr(fd, "_screen_scores", lambda rp, robot, effs, cur, train, floor, joints, noise=None: score[joints])
+    monkeypatch.setattr(fd, "_screen_scores",
+                        lambda rp, robot, effs, cur, train, floor, joints, noise=None: score[joints])
     monkeypatch.setattr(fd, "FALLBACK_EFFECTS", ("kp_scale",))
     monkeypatch.setattr(cfg, "delta_bic", -1e9)  # every candidate is significant enough to be tested
     monkeypatch.setattr(fd, "FALLBACK_MIN_WHITENED", -np.inf)
