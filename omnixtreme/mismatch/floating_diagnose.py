@@ -510,10 +510,11 @@ SCREEN_TWINS = 8
 """Noise-only residual samples (`_noise_residuals`) that whiten the linear screen's score (`_screen_scores`)."""
 
 
-def _noise_residuals(rp, var: dict, effects, cur, windows, samples: int = SCREEN_TWINS, seed: int = 11) -> np.ndarray:
-    """(samples, n) replay residuals (raw: divide by the floor per DOF) that sensor noise alone leaves on `windows`,
-    flattened as `cur.res_q`: twins of their start states with the calibrated noise of every group at once,
-    replayed with `effects` against the same model's prediction from the measured starts (`cur`), plus the compared
+def _noise_residuals(rp, var: dict, effects, cur, windows, floor, samples: int = SCREEN_TWINS,
+                     seed: int = 11) -> np.ndarray:
+    """(samples, n) replay residuals in floor units that sensor noise alone leaves on `windows`, flattened as
+    `cur.res_q`: twins of their start states with the calibrated noise of every group at once, replayed with
+    `effects` against the same model's prediction from the measured starts (`cur`), plus the compared
     measurement's own noise on every DOF."""
     J, T = rp.rec.q.shape[1], rp.rec.num_ticks
     rng = np.random.default_rng(seed)
@@ -524,7 +525,7 @@ def _noise_residuals(rp, var: dict, effects, cur, windows, samples: int = SCREEN
         res = rp.run(effects, windows, rp.twin_starts(windows, noise)).q_pred - cur.q_pred
         for g, cols in own.items():
             res[..., cols] += rng.normal(0.0, np.sqrt(var[g]), res[..., cols].shape)
-        out.append(res.ravel())
+        out.append((res / floor).ravel())
     return np.stack(out)
 
 
@@ -535,7 +536,7 @@ def _screen_scores(rp, robot, effs, cur, train, floor, joints, noise=None) -> np
     replay fallback by what a model change on them can explain, which needs no calibrated floor: where the twin
     floor overestimates what noise leaves (walking: a few windows whose contact timing the noise tips dominate
     it), a mismatched stance ankle sat below it and a threshold on its cost never flagged it.
-    `noise` ((samples, n) noise-only residuals, `_noise_residuals`): the score is whitened, (J.r)^2
+    `noise` ((samples, n) noise-only residuals in floor units, `_noise_residuals`): the score is whitened, (J.r)^2
     over what noise alone gives, mean((J.e)^2) (at least J.J): a score test that is chi-square with one degree of
     freedom for every joint on a clean recording. Unwhitened, a stance ankle pitch, along which the start-state
     noise grows through the stance, outranks every other joint on clean data too.
@@ -543,7 +544,6 @@ def _screen_scores(rp, robot, effs, cur, train, floor, joints, noise=None) -> np
     from omnixtreme.mismatch.fit import Claim
 
     r = (cur.res_q / floor).ravel()
-    e = None if noise is None else noise / np.tile(floor, noise.shape[1] // len(floor))
     out = np.zeros(len(joints))
     for eff in SCREEN_EFFECTS:
         spec = LIBRARY[eff].specs[0]
@@ -557,7 +557,7 @@ def _screen_scores(rp, robot, effs, cur, train, floor, joints, noise=None) -> np
             jj, jr = float(jac @ jac), float(jac @ r)
             if jj <= 0 or (null <= lo and -jr / jj <= 0):
                 continue
-            denom = jj if e is None else max(jj, float(np.mean((e @ jac) ** 2)))
+            denom = jj if noise is None else max(jj, float(np.mean((noise @ jac) ** 2)))
             out[k] = max(out[k], jr * jr / denom)
     return out
 
@@ -623,10 +623,9 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     cur_costs = joint_costs(cur, floor)
     claimed = {c.joint for c in joint_claims}
     free = [j for j in range(len(names)) if j not in claimed]
-    noise = _noise_residuals(rp, var, effs(joint_claims), cur, train)
+    noise = _noise_residuals(rp, var, effs(joint_claims), cur, train, floor)
     score = _screen_scores(rp, robot, lambda cl: effs(joint_claims + cl), cur, train, floor, free, noise)
     r0 = (cur.res_q / floor).ravel()
-    e0 = noise / np.tile(floor, noise.shape[1] // len(floor))
     order = [free[k] for k in np.argsort(-score) if score[k] > 0][:FALLBACK_MAX_JOINTS]
     diag.notes.append("replay fallback: linear screen, whitened training replay cost a first-order step removes "
                       "(chi-square, 1 dof, on clean data): "
@@ -647,7 +646,7 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
         dd = float(delta @ delta)
         if dd <= 0:
             return 0.0
-        return float(r0 @ r0 - res @ res) / max(1.0, float(np.mean((e0 @ delta) ** 2)) / dd)
+        return float(r0 @ r0 - res @ res) / max(1.0, float(np.mean((noise @ delta) ** 2)) / dd)
 
     def fit_joint(j):
         """Every FALLBACK_EFFECTS effect fitted on joint j whose `whitened_gain` reaches FALLBACK_MIN_WHITENED:

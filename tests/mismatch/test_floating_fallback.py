@@ -114,7 +114,7 @@ def test_linear_screen_ranks_the_mismatched_joint_first():
     score = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
     assert rec.joint_names[int(np.argmax(score))] == joint
     assert score.max() > 3 * np.sort(score)[-2]
-    noise = _noise_residuals(rp, var, [], cur, train)
+    noise = _noise_residuals(rp, var, [], cur, train, floor)
     whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, noise)
     assert rec.joint_names[int(np.argmax(whitened))] == joint
     assert whitened.max() > 3 * np.sort(whitened)[-2]
@@ -134,7 +134,7 @@ def test_whitened_screen_is_a_chi_square_test_on_a_clean_recording():
     joints = np.arange(len(rec.joint_names))
     effs, cur = (lambda cl: build_effects(plant.robot, cl)), rp.run([], train)
     raw = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints)
-    noise = _noise_residuals(rp, var, [], cur, train)
+    noise = _noise_residuals(rp, var, [], cur, train, floor)
     whitened = _screen_scores(rp, plant.robot, effs, cur, train, floor, joints, noise)
     print("clean: raw", np.sort(raw)[-3:], "whitened", np.sort(whitened)[-3:])
     assert whitened.max() < 40
