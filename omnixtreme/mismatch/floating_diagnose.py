@@ -635,13 +635,13 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
     n = n_eff(len(train))
     less = None
 
-    def whitened_gain(claim) -> float:
-        """The training replay cost `claim` removes (floor units) over the factor by which sensor noise alone
+    def whitened_gain(res) -> float:
+        """The training replay cost a claim removes (`res`: its flattened training residual in floor units) over
+        the factor by which sensor noise alone
         varies along the residual change it makes more than white noise would (`_noise_residuals`): the linear
         screen's whitened score at the fitted value, a chi-square statistic on a clean joint. An encoder offset's
         change lies along the start-state noise (50-340x white on a standing leg), so by its raw cost or BIC it
         came first on most screened joints, clean ones included."""
-        res = (rp.run(effs(joint_claims + [claim]), train).res_q / floor).ravel()
         delta = res - r0
         dd = float(delta @ delta)
         if dd <= 0:
@@ -656,13 +656,14 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
             pname = LIBRARY[e].specs[0].name
             blo, bhi = make_effect(e, robot, [int(j)]).bounds()
             lo, hi = float(blo[0, j]), float(bhi[0, j])
-            seen: dict = {}
+            seen: dict = {}  # value -> (joint costs, flattened residual in floor units) of its training replay
 
             def costs(v, e=e, pname=pname, seen=seen):
                 v = float(v)
                 if v not in seen:
-                    seen[v] = joint_costs(rp.run(effs(joint_claims + [Claim(e, int(j), {pname: v})]), train), floor)
-                return seen[v]
+                    res = rp.run(effs(joint_claims + [Claim(e, int(j), {pname: v})]), train)
+                    seen[v] = joint_costs(res, floor), (res.res_q / floor).ravel()
+                return seen[v][0]
 
             f = lambda v, costs=costs: float(np.sum(costs(v)))  # noqa: E731
             grid = _fallback_grid(e, lo, hi)
@@ -675,7 +676,7 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
             v = float(sol.x) if sol.fun < vals[i] else float(grid[i])
             bic = float(n * np.sum(np.log(costs(v) / cur_costs)) + np.log(n))
             claim = Claim(e, int(j), {pname: v})
-            gain = whitened_gain(claim)
+            gain = whitened_gain(seen[v][1])  # costs(v) above replayed v
             mine.append({"joint": names[j], "effect": e, "delta_bic": bic, "heldout_gain": float("nan"),
                          "whitened_gain": gain, "params": {pname: v}, "chosen": False})
             diag.candidates.append(mine[-1])
