@@ -48,7 +48,8 @@ log() { tr '\r' '\n' | grep -v "^Warp\|^Module\|^$" | tail -n "${1:-8}"; }
 
 clip_folder() {  # clip_folder [folder [clips...]]: the clips (default $CLIPS) and their index rows (fps) in gpu_clips/
   local dest=${1:-gpu_clips}; shift $(( $# > 0 ? 1 : 0 )); local clips=${*:-$CLIPS}
-  mkdir -p "$dest"
+  # a warm machine keeps the last call's folder: clips it held but $CLIPS lacks would load without an index row
+  rm -rf "$dest"; mkdir -p "$dest"
   head -1 shared_motions/index.csv > "$dest/index.csv"
   for c in $clips; do cp "shared_motions/$c.csv" "$dest/"; grep "^$c.csv," shared_motions/index.csv >> "$dest/index.csv"; done
 }

@@ -24,6 +24,12 @@ def numbered_checkpoints(run_dir: str | Path, prefix: str) -> list[Path]:
     return sorted(Path(run_dir).glob(f"{prefix}_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
 
 
+def is_numbered_checkpoint(path: str | Path, prefix: str) -> bool:
+    """Whether a file is named like a `<prefix>_<it>.pt` checkpoint, also under a tag (`flow_student_168.pt`:
+    the slim copies tools/gpu_pipeline.sh brings back are tagged by run)."""
+    return re.fullmatch(rf"(?:.+_)?{prefix}_\d+\.pt", Path(path).name) is not None
+
+
 def load_numbered_checkpoint(path: str | Path, prefix: str, fmt: str, what: str, device: str = "cpu"
                              ) -> tuple[Path, dict]:
     """(file, saved dict) of a checkpoint file or a run folder's latest `<prefix>_<it>.pt`, checked to carry

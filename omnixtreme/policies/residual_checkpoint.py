@@ -12,7 +12,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from omnixtreme.policies.base import load_numbered_checkpoint, numbered_checkpoints, register_policy
+from omnixtreme.policies.base import (is_numbered_checkpoint, load_numbered_checkpoint, numbered_checkpoints,
+                                      register_policy)
 from omnixtreme.policies.flow import FlowConfig, FlowPolicy
 from omnixtreme.policies.residual import ResidualActor, ResidualConfig, residual_index
 
@@ -82,7 +83,7 @@ class ResidualPolicy(nn.Module):
         path = Path(path)
         if path.is_dir():
             return bool(residual_checkpoints(path))
-        return path.suffix == ".pt" and path.name.startswith("residual_")
+        return is_numbered_checkpoint(path, "residual")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> "ResidualPolicy":

@@ -18,7 +18,8 @@ import torch
 from tensordict import TensorDict
 from torch import nn
 
-from omnixtreme.policies.base import load_numbered_checkpoint, numbered_checkpoints, register_policy
+from omnixtreme.policies.base import (is_numbered_checkpoint, load_numbered_checkpoint, numbered_checkpoints,
+                                      register_policy)
 from omnixtreme.policies.flow import FlowConfig, FlowPolicy, RunningNormalizer, mlp
 
 FORMAT = "omnixtreme.student"
@@ -123,7 +124,7 @@ class StudentPolicy(nn.Module):
         path = Path(path)
         if path.is_dir():
             return bool(student_checkpoints(path))
-        return path.suffix == ".pt" and path.name.startswith("student_")
+        return is_numbered_checkpoint(path, "student")
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu") -> "StudentPolicy":

@@ -148,6 +148,19 @@ def test_checkpoint_round_trip_and_loader(tmp_path):
 
     assert policy(TensorDict({"student": obs}, batch_size=[4])).shape == (4, 29)
     assert isinstance(load_policy(tmp_path, class_name="flow_student"), StudentPolicy)
+    tagged = tmp_path / "flow_student_7.pt"  # a slim copy named by its run, as tools/gpu_pipeline.sh returns them
+    path.rename(tagged)
+    assert isinstance(load_policy(tagged), StudentPolicy)
+
+
+def test_numbered_checkpoint_names():
+    from omnixtreme.policies.base import is_numbered_checkpoint
+
+    assert is_numbered_checkpoint("runs/student_12.pt", "student")
+    assert is_numbered_checkpoint("flow_student_168.pt", "student")
+    assert not is_numbered_checkpoint("student_final.pt", "student")
+    assert not is_numbered_checkpoint("model_12.pt", "student")
+    assert not is_numbered_checkpoint("my_student_12.pt.bak", "student")
 
 
 def test_folded_layer_is_kept_until_the_weights_change():
