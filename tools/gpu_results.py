@@ -20,6 +20,7 @@ from pathlib import Path
 
 PIPELINE = "OUT=$OUT bash tools/gpu_pipeline.sh {phase}   # after bash .gpuA/stage.sh (README: GPU usage)"
 ROW_KEYS = ("mpjpe_mm", "dvel_mm_per_frame", "dacc_mm_per_frame2", "success")
+SE_KEYS = ("mpjpe_se_mm", "success_se")  # standard errors over rollouts (omnixtreme.eval.metrics)
 
 
 def _load(path: Path) -> dict:
@@ -48,12 +49,17 @@ def _train_command(run: Path) -> str | None:
 
 
 def _metrics(row: dict) -> dict:
-    return {k: row.get(k) for k in ROW_KEYS}
+    """The row's metrics, with their standard errors where the eval wrote them (evals since 2026-12-24)."""
+    return {k: row.get(k) for k in ROW_KEYS} | {k: row[k] for k in SE_KEYS if row.get(k) is not None}
+
+
+def _pm(value, se, digits=1, scale=1.0) -> str:
+    return _fmt(value, digits, scale) + (f" ± {_fmt(se, digits, scale)}" if se is not None else "")
 
 
 def _table_row(name: str, m: dict, extra: list[str] = ()) -> str:
-    cells = [name, _fmt(m["mpjpe_mm"]), _fmt(m["dvel_mm_per_frame"], 2), _fmt(m["dacc_mm_per_frame2"], 2),
-             _fmt(m["success"], 1, 100.0), *extra]
+    cells = [name, _pm(m["mpjpe_mm"], m.get("mpjpe_se_mm")), _fmt(m["dvel_mm_per_frame"], 2),
+             _fmt(m["dacc_mm_per_frame2"], 2), _pm(m["success"], m.get("success_se"), 1, 100.0), *extra]
     return "| " + " | ".join(cells) + " |"
 
 

@@ -8,6 +8,8 @@ BeyondMimic's relative-body frame):
 Reported per clip, pooled over the alive steps of all its rollouts:
     MPJPE [mm] = 1000 mean e_pos;  dvel [mm/frame] = 1000 dt mean e_vel;  dacc [mm/frame^2] = 1000 dt^2 mean e_acc
     success = fraction of rollouts whose episode ended by time-out (window end), not by termination.
+Standard errors treat each rollout as one independent sample: MPJPE's is the ratio estimator's (the pooled
+mean is a ratio of per-rollout sums), success's the binomial one; the aggregate's are those of the mean over clips.
 """
 
 from __future__ import annotations
@@ -107,10 +109,24 @@ class GroupMetrics:
     success: float
     rollouts: int
     alive_steps: int
+    mpjpe_se_mm: float
+    success_se: float
 
 
 def _ratio(num: float, den: float) -> float:
     return num / den if den > 0 else math.nan
+
+
+def ratio_standard_error(num: torch.Tensor, den: torch.Tensor) -> float:
+    """Standard error of the pooled ratio sum(num) / sum(den) over n independent samples (num_i, den_i):
+    sqrt(sum (num_i - R den_i)^2 / (n (n - 1))) / mean(den), the ratio estimator's; nan below 2 samples."""
+    n = num.numel()
+    total = float(den.sum())
+    if n < 2 or total <= 0:
+        return math.nan
+    r = float(num.sum()) / total
+    resid = num.double() - r * den.double()
+    return math.sqrt(float((resid ** 2).sum()) / (n * (n - 1))) / (total / n)
 
 
 def summarize(acc: MetricAccumulator, weight: torch.Tensor, dt: float) -> GroupMetrics:
@@ -118,11 +134,14 @@ def summarize(acc: MetricAccumulator, weight: torch.Tensor, dt: float) -> GroupM
     w = weight.to(torch.bool)
     n = int(w.sum())
     steps, acc_steps = int(acc.steps[w].sum()), int(acc.acc_steps[w].sum())
+    success = _ratio(float(acc.success[w].sum()), n)
     return GroupMetrics(
         mpjpe_mm=mpjpe_mm(_ratio(float(acc.pos_sum[w].sum()), steps)),
         dvel_mm_per_frame=vel_mm_per_frame(_ratio(float(acc.vel_sum[w].sum()), steps), dt),
         dacc_mm_per_frame2=acc_mm_per_frame2(_ratio(float(acc.acc_sum[w].sum()), acc_steps), dt),
-        success=_ratio(float(acc.success[w].sum()), n), rollouts=n, alive_steps=steps)
+        success=success, rollouts=n, alive_steps=steps,
+        mpjpe_se_mm=mpjpe_mm(ratio_standard_error(acc.pos_sum[w], acc.steps[w])),
+        success_se=math.sqrt(success * (1.0 - success) / n) if n > 1 else math.nan)
 
 
 def aggregate(rows: list[dict]) -> dict:
@@ -133,6 +152,10 @@ def aggregate(rows: list[dict]) -> dict:
         out[key] = statistics.fmean(values) if values else None
     mpjpe = [r["mpjpe_mm"] for r in rows if r.get("mpjpe_mm") is not None and not math.isnan(r["mpjpe_mm"])]
     out["median_mpjpe_mm"] = statistics.median(mpjpe) if mpjpe else None
+    for key in ("mpjpe_se_mm", "success_se"):  # of the mean over clips: independent clips
+        se = [r.get(key) for r in rows]
+        ok = all(x is not None and not math.isnan(x) for x in se) and se
+        out[key] = math.sqrt(sum(x * x for x in se)) / len(se) if ok else None
     out["windows"] = sum(r.get("windows", 0) for r in rows)
     out["rollouts"] = sum(r.get("rollouts", 0) for r in rows)
     return out

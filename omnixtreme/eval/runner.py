@@ -319,6 +319,13 @@ def _fmt(x, digits=1, scale=1.0) -> str:
     return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{scale * x:.{digits}f}"
 
 
+def _pm(row: dict, metric: str, scale: float = 1.0) -> str:
+    """'41.2 ± 0.6': a row's metric (`mpjpe` -> mpjpe_mm, `success`) with its standard error where known."""
+    key, se_key = ("mpjpe_mm", "mpjpe_se_mm") if metric == "mpjpe" else (metric, f"{metric}_se")
+    se = row.get(se_key)
+    return _fmt(row[key], 1, scale) + (f" ± {_fmt(se, 1, scale)}" if se is not None and not math.isnan(se) else "")
+
+
 def markdown_report(result: dict) -> str:
     s = result["settings"]
     lines = [
@@ -330,19 +337,20 @@ def markdown_report(result: dict) -> str:
         f"{'on' if s['obs_noise'] else 'off'}, terminations {'on' if s['terminations'] else 'off'}, seed {s['seed']}, "
         f"actuator `{s['actuator']}`, {s['num_worlds']} worlds, {result['wall_s']:.1f} s",
         "- MPJPE: torso-aligned body positions; Δvel, Δacc per control frame (dt = "
-        f"{s['control_dt']:g} s); success = episode ends by time-out (OmniXtreme App. H)",
+        f"{s['control_dt']:g} s); success = episode ends by time-out (OmniXtreme App. H); ± = standard error over "
+        "rollouts (aggregate: of the mean over clips)",
         "",
         "| clip | windows | rollouts | MPJPE [mm] | Δvel [mm/frame] | Δacc [mm/frame²] | success [%] |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in result["clips"]:
-        lines.append(f"| {r['clip']} | {r['windows']} | {r['rollouts']} | {_fmt(r['mpjpe_mm'])} | "
+        lines.append(f"| {r['clip']} | {r['windows']} | {r['rollouts']} | {_pm(r, 'mpjpe')} | "
                      f"{_fmt(r['dvel_mm_per_frame'], 2)} | {_fmt(r['dacc_mm_per_frame2'], 2)} | "
-                     f"{_fmt(r['success'], 1, 100.0)} |")
+                     f"{_pm(r, 'success', 100.0)} |")
     a = result["aggregate"]
     lines.append(f"| **aggregate** ({a['clips']} clips, median MPJPE {_fmt(a['median_mpjpe_mm'])}) | {a['windows']} | "
-                 f"{a['rollouts']} | {_fmt(a['mpjpe_mm'])} | {_fmt(a['dvel_mm_per_frame'], 2)} | "
-                 f"{_fmt(a['dacc_mm_per_frame2'], 2)} | {_fmt(a['success'], 1, 100.0)} |")
+                 f"{a['rollouts']} | {_pm(a, 'mpjpe')} | {_fmt(a['dvel_mm_per_frame'], 2)} | "
+                 f"{_fmt(a['dacc_mm_per_frame2'], 2)} | {_pm(a, 'success', 100.0)} |")
     return "\n".join(lines) + "\n"
 
 

@@ -7,7 +7,7 @@ import torch
 
 from omnixtreme.eval.metrics import (
     MetricAccumulator, acc_mm_per_frame2, aggregate, finite_difference, heading_alignment, mean_body_error,
-    mpjpe_mm, rotate_bodies, summarize, vel_mm_per_frame, window_starts,
+    mpjpe_mm, ratio_standard_error, rotate_bodies, summarize, vel_mm_per_frame, window_starts,
 )
 from omnixtreme.utils.math import quat_from_euler_xyz
 
@@ -53,6 +53,23 @@ def test_accumulator_pools_alive_steps_only():
     assert both.success == 0.5 and both.rollouts == 2 and both.alive_steps == 3
     only1 = summarize(acc, torch.tensor([False, True]), dt=0.02)
     assert only1.mpjpe_mm == pytest.approx(100.0) and math.isnan(only1.dacc_mm_per_frame2) and only1.success == 0.0
+    assert math.isnan(only1.mpjpe_se_mm) and math.isnan(only1.success_se)  # one rollout: no spread to read
+    # two rollouts: per-rollout sums (0.04 m over 2 steps, 0.10 m over 1), pooled R = 0.14 / 3
+    r = 0.14 / 3
+    se = math.sqrt(((0.04 - 2 * r) ** 2 + (0.10 - r) ** 2) / 2) / 1.5
+    assert both.mpjpe_se_mm == pytest.approx(1000 * se) and both.success_se == pytest.approx(math.sqrt(0.25 / 2))
+
+
+def test_ratio_standard_error():
+    steps = torch.tensor([100.0, 100.0, 100.0, 100.0])
+    assert ratio_standard_error(0.05 * steps, steps) == 0.0  # every rollout the same error
+    errors = torch.tensor([0.04, 0.05, 0.06, 0.05])  # equal lengths: the standard error of the mean
+    assert ratio_standard_error(errors * steps, steps) == pytest.approx(errors.std().item() / 2, rel=1e-6)
+    assert math.isnan(ratio_standard_error(torch.tensor([1.0]), torch.tensor([10.0])))
+    # a long rollout weighs more: the pooled ratio, and the spread around it, follow its steps
+    se_even = ratio_standard_error(torch.tensor([1.0, 3.0]), torch.tensor([10.0, 10.0]))
+    se_long_good = ratio_standard_error(torch.tensor([1.0, 0.3]), torch.tensor([10.0, 1.0]))
+    assert se_long_good < se_even
 
 
 def test_window_starts():
@@ -76,3 +93,8 @@ def test_aggregate_means_over_clips_and_median():
     assert a["mpjpe_mm"] == pytest.approx(40.0) and a["median_mpjpe_mm"] == 30.0
     assert a["dacc_mm_per_frame2"] == pytest.approx(0.2)  # NaN rows left out
     assert a["success"] == pytest.approx(0.5) and a["windows"] == 4 and a["rollouts"] == 40 and a["clips"] == 3
+    assert a["mpjpe_se_mm"] is None  # rows without standard errors: none for the mean either
+    for row, se in zip(rows, (3.0, 4.0, 0.0)):
+        row["mpjpe_se_mm"], row["success_se"] = se, 0.1
+    a = aggregate(rows)
+    assert a["mpjpe_se_mm"] == pytest.approx(5.0 / 3) and a["success_se"] == pytest.approx(math.sqrt(0.03) / 3)

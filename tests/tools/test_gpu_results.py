@@ -9,8 +9,10 @@ ROOT = Path(__file__).resolve().parents[2]
 SETTINGS = {"window_s": 10.0, "num_rollouts": 10, "dr_preset": "moderate", "obs_noise": True, "actuator": "ideal_pd"}
 
 
-def _eval(path: Path, mpjpe: float, success: float, exbody2: dict | None = None) -> None:
+def _eval(path: Path, mpjpe: float, success: float, exbody2: dict | None = None, se: tuple | None = None) -> None:
     row = {"mpjpe_mm": mpjpe, "dvel_mm_per_frame": 10.0, "dacc_mm_per_frame2": 3.0, "success": success}
+    if se:  # evals since the standard errors were added
+        row |= {"mpjpe_se_mm": se[0], "success_se": se[1]}
     data = {"settings": SETTINGS, "clips": [{"clip": "walk__a", "duration_s": 12.0, "rollouts": 10, **row}],
             "aggregate": {**row, "median_mpjpe_mm": mpjpe, "clips": 1, "rollouts": 10}}
     if exbody2:
@@ -39,9 +41,9 @@ def test_experts_table_uses_the_runs_numbers_and_a_merged_history(tmp_path):
             {"iteration": 2, "wall_s": 12.5, "mpjpe_mm": 48.0, "episode_length": 40.0, "env_steps_per_s": 1.0,
              "collect_env_steps_per_s": 345678.0, "per_clip_mpjpe_mm": {"walk__a": 48.0}}]
     (run / "history.json").write_text(json.dumps({"summary": {}, "iterations": rows, "merged_from": "test"}))
-    _eval(tmp_path / "outputs" / "eval" / "experts", 47.5, 0.9)
+    _eval(tmp_path / "outputs" / "eval" / "experts", 47.5, 0.9, se=(1.25, 0.0949))
     md = _run("experts", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs")
-    assert "| walk__a | 47.5 |" in md and "90.0 |" in md and "| 77 |" in md
+    assert "| walk__a | 47.5 ± 1.2 |" in md and "90.0 ± 9.5 |" in md and "| 77 |" in md
     assert "in 12 s wall-clock" in md  # the merged history's clock, not the resumed call's 2 s
     data = json.loads((tmp_path / "docs" / "experts.json").read_text())
     assert data["training"]["collect_env_steps_per_s_median"] == 345678.0
