@@ -4,8 +4,8 @@
         python -m omnixtreme.export parity checkpoint=<...> policy=<its .onnx> [motion=<clip>] [steps=200] [out=<json>]
 
 export: one ONNX deploy graph (see omnixtreme/export/graph.py) with its metadata.
-bench:  onnxruntime p50/p99 per control step (batch 1) on 1 and 2 threads for the fp32 graph and its dynamic
-        int8 quantisation, plus each one's tracking MPJPE / success in the CPU sim2sim loop on `motion`
+bench:  onnxruntime p50/p99 per control step (batch 1) on 1 and 2 threads for the fp32 graph and its two int8
+        copies (dynamic; blockwise weight-only), plus each one's tracking MPJPE / success in the CPU sim2sim loop on `motion`
         (default: the synthetic squat clip); writes <out> (JSON) and the .md beside it. With checkpoint= it also
         runs `parity` on the fp32 graph.
 parity: onnxruntime vs torch on the checkpoint's own weights, random inputs and the inputs of one deploy-loop

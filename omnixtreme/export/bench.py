@@ -69,7 +69,9 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
         fp32 = export_checkpoint(checkpoint, work / "policy_fp32.onnx")
     else:
         fp32 = Path(policy)
-    int8 = quantize_int8(fp32, work / "policy_int8.onnx")
+    # the graph variants timed and tracked: fp32 and one int8 copy per quantisation method
+    graphs = {"fp32": fp32, "int8": quantize_int8(fp32, work / "policy_int8.onnx"),
+              "int8_blockwise": quantize_int8(fp32, work / "policy_int8_blockwise.onnx", method="blockwise")}
     meta = read_metadata(fp32)
     motion = str(resolve_motion_path(motion or "data/motions/synthetic/squat.csv"))
     steps = int(steps)
@@ -82,7 +84,7 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
         parity = check_parity(checkpoint, fp32, motion, max_steps=max_steps)
     load_before = os.getloadavg()
     variants = {}
-    for name, path in (("fp32", fp32), ("int8", int8)):
+    for name, path in graphs.items():
         lat = [time_session(path, t, steps) for t in (1, 2)]
         track = run_sim2sim(path, motion, threads=2, cfg=DeployConfig(max_steps=max_steps, seed=0))
         variants[name] = {"file": str(path), "size_mib": path.stat().st_size / 2**20, "latency": lat,
@@ -94,11 +96,14 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
         per_step = v.pop("_per_step")
         v["tracking"]["mpjpe_common_window_mm"] = float(np.mean(per_step[:common])) if common else None
         v["tracking"]["common_window_steps"] = common
-    # the same inputs through both graphs: how far int8 moves the action
+    # the same inputs through every graph: how far each int8 copy moves the action, and its tracking cost
     x = random_inputs(meta, seed=1)
     a32 = OnnxPolicy(fp32, 2).run(**x)["action"]
-    a8 = OnnxPolicy(int8, 2).run(**x)["action"]
-    m32, m8 = (variants[k]["tracking"]["mpjpe_common_window_mm"] for k in ("fp32", "int8"))
+    m32 = variants["fp32"]["tracking"]["mpjpe_common_window_mm"]
+    for name in [n for n in graphs if n != "fp32"]:
+        v, m8 = variants[name], variants[name]["tracking"]["mpjpe_common_window_mm"]
+        v["action_vs_fp32_max_abs"] = float(np.abs(a32 - OnnxPolicy(graphs[name], 2).run(**x)["action"]).max())
+        v["mpjpe_minus_fp32_mm"] = (m8 - m32) if (m8 is not None and m32 is not None) else None
     result = {
         "command": "python -m omnixtreme.export bench " + " ".join(
             f"{k}={v}" for k, v in (("policy", policy), ("checkpoint", checkpoint), ("motion", motion),
@@ -107,8 +112,9 @@ def run_bench(policy: str | None = None, checkpoint: str | None = None, motion: 
         "onnxruntime": __import__("onnxruntime").__version__, "source": meta["source"],
         "weights": weights or meta["source"], "flow_params": meta["flow_params"],
         "residual_params": meta.get("residual_params", 0), "motion": motion, "rollout_steps": max_steps,
-        "variants": variants, "parity_fp32": parity, "int8_vs_fp32_action_max_abs": float(np.abs(a32 - a8).max()),
-        "int8_minus_fp32_mpjpe_mm": (m8 - m32) if (m8 is not None and m32 is not None) else None,
+        "variants": variants, "parity_fp32": parity,
+        "int8_vs_fp32_action_max_abs": variants["int8"]["action_vs_fp32_max_abs"],
+        "int8_minus_fp32_mpjpe_mm": variants["int8"]["mpjpe_minus_fp32_mm"],
         "goal": {"p99_2threads_ms": 5.0, "int8_mpjpe_within_mm": 1.0},
         "load_average_1m_before_after": [load_before[0], os.getloadavg()[0]], "note": note,
     }
@@ -141,9 +147,14 @@ def markdown(r: dict) -> str:
         lines.append(f"| {name} | {v['size_mib']:.1f} | {l1['p50_ms']:.2f} / {l1['p99_ms']:.2f} | "
                      f"{l2['p50_ms']:.2f} / {l2['p99_ms']:.2f} | {mp} | {mc} ({t['common_window_steps']} steps) | "
                      f"{t['success']} ({t['steps']} steps) |")
-    d = r["int8_minus_fp32_mpjpe_mm"]
-    lines += ["", f"int8 − fp32 MPJPE (common window): {d:+.2f} mm; max |action difference| on one random input: "
-              f"{r['int8_vs_fp32_action_max_abs']:.4f}." if d is not None else "",
+    lines.append("")
+    for name, v in r["variants"].items():
+        d = v.get("mpjpe_minus_fp32_mm")
+        if d is not None:
+            lines.append(f"{name} − fp32 MPJPE (common window): {d:+.2f} mm; max |action difference| on one random "
+                         f"input: {v['action_vs_fp32_max_abs']:.4f}.")
+    lines += ["", "int8: onnxruntime's dynamic quantisation (one scale per weight tensor); int8_blockwise: weight-only "
+              "8-bit with one scale per 32 input rows (MatMulNBits, Gemm rewritten as MatMul + Add).",
               f"Goal: p99 ≤ {r['goal']['p99_2threads_ms']} ms on 2 threads; int8 within "
               f"{r['goal']['int8_mpjpe_within_mm']} mm MPJPE of fp32.", ""]
     p = r.get("parity_fp32")

@@ -92,18 +92,71 @@ def read_metadata(path: str | Path) -> dict[str, object]:
     return {p.key: json.loads(p.value) for p in model.metadata_props}
 
 
-def quantize_int8(src: str | Path, dst: str | Path) -> Path:
-    """Dynamic int8 quantisation (weights int8, activations quantised per call) of the MatMul/Gemm weights;
-    the metadata is carried over (quantize_dynamic drops it)."""
+QUANTIZATION = ("dynamic", "blockwise")
+"""int8 methods: `dynamic` = onnxruntime's dynamic quantisation (one scale per weight tensor, activations quantised
+per call); `blockwise` = weight-only 8-bit with one scale per block of input rows (MatMulNBits)."""
+
+
+def gemm_as_matmul(model):
+    """The model with every Gemm of a constant weight (alpha 1, A not transposed) as MatMul + Add, its weight
+    stored K x N once per initializer (unrolled Euler steps share it): MatMulNBits quantises MatMul only."""
+    import numpy as np
+    from onnx import helper, numpy_helper
+
+    init = {i.name: i for i in model.graph.initializer}
+    nodes, made = [], {}
+    for n in model.graph.node:
+        attrs = {a.name: helper.get_attribute_value(a) for a in n.attribute}
+        if (n.op_type != "Gemm" or n.input[1] not in init or attrs.get("alpha", 1.0) != 1.0
+                or attrs.get("beta", 1.0) != 1.0 or attrs.get("transA", 0)):
+            nodes.append(n)
+            continue
+        key = (n.input[1], bool(attrs.get("transB", 0)))
+        if key not in made:
+            w = numpy_helper.to_array(init[n.input[1]])
+            made[key] = f"{n.input[1]}__kn" if key[1] else n.input[1]
+            if key[1]:
+                model.graph.initializer.append(numpy_helper.from_array(np.ascontiguousarray(w.T), made[key]))
+        has_bias = len(n.input) > 2 and n.input[2]
+        product = f"{n.output[0]}__matmul" if has_bias else n.output[0]
+        nodes.append(helper.make_node("MatMul", [n.input[0], made[key]], [product], name=f"{n.name}__matmul"))
+        if has_bias:
+            nodes.append(helper.make_node("Add", [product, n.input[2]], [n.output[0]], name=f"{n.name}__bias"))
+    del model.graph.node[:]
+    model.graph.node.extend(nodes)
+    used = {i for n in model.graph.node for i in n.input}
+    kept = [i for i in model.graph.initializer if i.name in used]
+    del model.graph.initializer[:]
+    model.graph.initializer.extend(kept)
+    return model
+
+
+def quantize_int8(src: str | Path, dst: str | Path, method: str = "dynamic", block_size: int = 32) -> Path:
+    """An int8 copy of a deploy graph by `method` (QUANTIZATION); the metadata is carried over (the quantizers
+    drop it) with a `quantization` entry saying which."""
     import onnx
-    from onnxruntime.quantization import QuantType, quantize_dynamic
 
     dst = Path(dst)
-    quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+    if method == "dynamic":
+        from onnxruntime.quantization import QuantType, quantize_dynamic
+
+        quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+        what = "dynamic int8 (MatMul, Gemm)"
+    elif method == "blockwise":
+        from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
+
+        # accuracy_level 4: int8 activations in the kernel (the fast path on x86); symmetric blocks
+        quantizer = MatMulNBitsQuantizer(gemm_as_matmul(onnx.load(str(src))), bits=8, block_size=block_size,
+                                         is_symmetric=True, accuracy_level=4)
+        quantizer.process()
+        quantizer.model.save_model_to_file(str(dst), False)
+        what = f"weight-only int8, blocks of {block_size} (MatMulNBits)"
+    else:
+        raise ValueError(f"quantization method {method!r}: expected one of {QUANTIZATION}")
     model = onnx.load(str(dst))
     meta = {p.key: p.value for p in onnx.load(str(src), load_external_data=False).metadata_props}
     del model.metadata_props[:]
-    for key, value in {**meta, "quantization": json.dumps("dynamic int8 (MatMul, Gemm)")}.items():
+    for key, value in {**meta, "quantization": json.dumps(what)}.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(model, str(dst))
@@ -134,4 +187,5 @@ class OnnxPolicy:
         return dict(zip(self.output_names, self.session.run(None, feed)))
 
 
-__all__ = ["FORMAT", "OnnxPolicy", "export_onnx", "graph_metadata", "quantize_int8", "read_metadata"]
+__all__ = ["FORMAT", "QUANTIZATION", "OnnxPolicy", "export_onnx", "gemm_as_matmul", "graph_metadata", "quantize_int8",
+           "read_metadata"]
