@@ -12,7 +12,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from omnixtreme.export.graph import INPUT_NAMES, OUTPUT_NAMES, DeployGraph
-from omnixtreme.export.onnx_io import OnnxPolicy, export_onnx, graph_metadata, quantize_int8, read_metadata
+from omnixtreme.export.onnx_io import (QUANTIZATION, OnnxPolicy, export_onnx, gemm_as_matmul, graph_metadata,
+                                       quantize_int8, read_metadata)
 from omnixtreme.export.torso_fk import TorsoFK
 
 
@@ -62,4 +63,5 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
 
 
 __all__ = ["DeployGraph", "INPUT_NAMES", "OUTPUT_NAMES", "OnnxPolicy", "TorsoFK", "build_deploy_graph",
-           "export_checkpoint", "export_onnx", "graph_metadata", "quantize_int8", "read_metadata"]
+           "export_checkpoint", "export_onnx", "gemm_as_matmul", "graph_metadata", "quantize_int8", "read_metadata",
+           "QUANTIZATION"]

@@ -1,4 +1,5 @@
 """CLI: python -m omnixtreme.export checkpoint=<student run | student_<it>.pt | residual run/file> out=policy.onnx
+                                  [int8=blockwise|dynamic]   (also writes policy_int8.onnx beside it)
         python -m omnixtreme.export bench policy=<policy.onnx> | checkpoint=<...> [motion=<clip>] [steps=300]
                                           [rollout_s=8] [out=docs/results/latency.json] [weights="what the weights are"] [note="..."]
         python -m omnixtreme.export parity checkpoint=<...> policy=<its .onnx> [motion=<clip>] [steps=200] [out=<json>]
@@ -65,11 +66,15 @@ def main(argv: list[str] | None = None) -> int:
             Path(kv["out"]).write_text(text)
         print(text)
         return 0 if result["passed"] else 1
-    kv = _parse(argv, {"checkpoint", "out"})
+    kv = _parse(argv, {"checkpoint", "out", "int8"})
     if "checkpoint" not in kv or "out" not in kv:
         print(f"config error: checkpoint= and out= are required\n{__doc__}", file=sys.stderr)
         return 2
-    from omnixtreme.export import export_checkpoint, read_metadata
+    from omnixtreme.export import QUANTIZATION, export_checkpoint, quantize_int8, read_metadata
+
+    if kv.get("int8", QUANTIZATION[0]) not in QUANTIZATION:
+        print(f"config error: int8={kv['int8']!r}: expected one of {', '.join(QUANTIZATION)}", file=sys.stderr)
+        return 2
     from omnixtreme.policies.base import PolicyLoadError
 
     try:
@@ -82,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{meta['flow_params'] / 1e6:.2f} M params" + (f" + residual {meta['residual_params'] / 1e6:.2f} M"
                                                          if meta["has_residual"] else "")
           + f", {meta['euler_steps']} Euler steps unrolled, dt {meta['control_dt']} s")
+    if "int8" in kv:
+        q = quantize_int8(out, Path(out).with_name(f"{Path(out).stem}_int8.onnx"), method=kv["int8"])
+        print(f"wrote {q} ({q.stat().st_size / 2**20:.1f} MiB): {read_metadata(q)['quantization']}")
     return 0
 
 

@@ -139,6 +139,14 @@ def test_metadata_and_cli(robot, tmp_path, capsys):
     assert np.abs(o["q_target"] - law).max() < 1e-5
     assert export_main([f"checkpoint={tmp_path / 'nothing'}", f"out={out}"]) == 2
     json.dumps(m)
+    # int8=: the quantised copy beside it, its metadata the fp32 graph's plus how it was quantised
+    assert export_main([f"checkpoint={tmp_path}", f"out={out}", "int8=blockwise"]) == 0
+    q = OnnxPolicy(tmp_path / "policy_int8.onnx")
+    assert q.metadata["joint_names"] == m["joint_names"] and "MatMulNBits" in q.metadata["quantization"]
+    assert np.abs(q.run(**feed(inputs))["action"] - o["action"]).max() < 0.1
+    capsys.readouterr()
+    assert export_main([f"checkpoint={tmp_path}", f"out={out}", "int8=fp4"]) == 2
+    assert "int8='fp4'" in capsys.readouterr().err
 
 
 def test_euler_steps_read_no_full_width_head_layer(robot, tmp_path):
