@@ -124,7 +124,8 @@ def gemm_as_matmul(model):
             nodes.append(helper.make_node("Add", [product, n.input[2]], [n.output[0]], name=f"{n.name}__bias"))
     del model.graph.node[:]
     model.graph.node.extend(nodes)
-    used = {i for n in model.graph.node for i in n.input}
+    # drop the weights only the rewritten Gemms read (their transposed copies replace them)
+    used = {i for n in model.graph.node for i in n.input} | {o.name for o in model.graph.output}
     kept = [i for i in model.graph.initializer if i.name in used]
     del model.graph.initializer[:]
     model.graph.initializer.extend(kept)
