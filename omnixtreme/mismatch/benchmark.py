@@ -500,6 +500,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
               "per_effect": per_effect, "cases": rows,
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
     print(json.dumps(summary, indent=2))
+    # beside the recordings too: a docs=false (tuning) run's result can still be rendered with write_floating_docs
+    (out / "floating_result.json").write_text(json.dumps(result, indent=2))
     if write_docs:
         write_floating_docs(result)
     return result
