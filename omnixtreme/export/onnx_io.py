@@ -113,10 +113,10 @@ def gemm_as_matmul(model):
             continue
         key = (n.input[1], bool(attrs.get("transB", 0)))
         if key not in made:
-            w = numpy_helper.to_array(init[n.input[1]])
             made[key] = f"{n.input[1]}__kn" if key[1] else n.input[1]
             if key[1]:
-                model.graph.initializer.append(numpy_helper.from_array(np.ascontiguousarray(w.T), made[key]))
+                w = numpy_helper.to_array(init[n.input[1]]).T
+                model.graph.initializer.append(numpy_helper.from_array(np.ascontiguousarray(w), made[key]))
         has_bias = len(n.input) > 2 and n.input[2]
         product = f"{n.output[0]}__matmul" if has_bias else n.output[0]
         nodes.append(helper.make_node("MatMul", [n.input[0], made[key]], [product], name=f"{n.name}__matmul"))
