@@ -20,8 +20,10 @@ from omnixtreme.config import ConfigError
 
 
 def numbered_checkpoints(run_dir: str | Path, prefix: str) -> list[Path]:
-    """`<prefix>_<it>.pt` files of a run folder, oldest (lowest iteration) first."""
-    return sorted(Path(run_dir).glob(f"{prefix}_*.pt"), key=lambda p: int(re.findall(r"\d+", p.stem)[-1]))
+    """`<prefix>_<it>.pt` files of a run folder, oldest (lowest iteration) first; other `<prefix>_*.pt` files
+    (`student_final.pt`, `model_best.pt`) are not numbered checkpoints and are left out."""
+    numbered = (p for p in Path(run_dir).glob(f"{prefix}_*.pt") if re.fullmatch(rf"{prefix}_\d+\.pt", p.name))
+    return sorted(numbered, key=lambda p: int(p.stem.rsplit("_", 1)[1]))
 
 
 def is_numbered_checkpoint(path: str | Path, prefix: str) -> bool:

@@ -163,6 +163,14 @@ def test_numbered_checkpoint_names():
     assert not is_numbered_checkpoint("my_student_12.pt.bak", "student")
 
 
+def test_run_folder_listing_skips_unnumbered_files(tmp_path):
+    from omnixtreme.policies.base import numbered_checkpoints
+
+    for name in ["student_10.pt", "student_final.pt", "student_2.pt", "student_best_3.pt", "model_5.pt"]:
+        (tmp_path / name).touch()
+    assert [p.name for p in numbered_checkpoints(tmp_path, "student")] == ["student_2.pt", "student_10.pt"]
+
+
 def test_folded_layer_is_kept_until_the_weights_change():
     m = tiny()
     obs, noise = torch.randn(3, 1504), torch.randn(3, 29)
