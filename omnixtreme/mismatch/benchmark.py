@@ -134,7 +134,8 @@ EFFECTS = ("action_delay", "kp_scale", "kd_scale", "armature", "viscous_friction
            "encoder_offset", "torque_limit", "torque_speed_limit", "power_limit")
 OUT_OF_LIBRARY = ("cogging_torque", "gain_drift")
 KD_SCHEDULE = (1.0, 0.6, 1.4)
-"""Every benchmark recording steps kd through these factors in 5-s blocks (a gain-stepping gantry test)."""
+"""Every gantry and standing benchmark recording steps kd through these factors in 5-s blocks (a gain-stepping
+test: at a constant kd, kd_scale and viscous_friction are one torque)."""
 HIGH_AMPLITUDE = 0.7
 """Multisine amplitude [rad] of the limit-family cases and of half the clean controls (a saturation test)."""
 
@@ -390,7 +391,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         r = lambda: rng.uniform(0.5, 2.0)  # noqa: E731
         noise = SensorNoise(2e-4 * r(), 0.01 * r(), 2e-4 * r(), 1e-3 * r(), 0.01 * r(), 0.01 * r())
         if lib is None:
-            exc = FloatingExcitation(duration_s=duration_s)
+            exc = FloatingExcitation(duration_s=duration_s, kd_schedule=KD_SCHEDULE)
         else:
             from omnixtreme.mismatch.policy_floating import PolicyExcitation
 

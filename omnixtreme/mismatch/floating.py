@@ -163,6 +163,17 @@ class FloatingExcitation:
     """Ankle target offset per metre of centre-of-mass offset over the feet [rad/m] (ankle strategy)."""
     com_damping: float = 1.5
     """Ankle target offset per m/s of centre-of-mass velocity [rad s/m]."""
+    kd_schedule: tuple[float, ...] = (1.0,)
+    """Factors on the nominal kd, cycled in blocks of `gain_block_s` from the start of the recording (as the
+    gantry `Excitation`: stepping the damping gain separates kd_scale from viscous_friction)."""
+    gain_block_s: float = 5.0
+    """Length of one gain block [s]."""
+
+    def gains(self, plant: Plant, T: int) -> tuple[np.ndarray, np.ndarray]:
+        """(kp, kd), each (T, J): nominal gains, kd stepped through `kd_schedule`."""
+        from omnixtreme.mismatch.simulate import stepped_gains
+
+        return stepped_gains(plant, T, self.kd_schedule, self.gain_block_s)
 
     def wave(self, plant: Plant, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(t (T,), target offsets (T, J)) at the control rate."""
@@ -245,8 +256,7 @@ def simulate_floating(plant: Plant, exc: FloatingExcitation, effects: list[Effec
     data = mujoco.MjData(m)
     jr = m.jnt_range[[m.joint(n).id for n in robot.joint_names]]
     lo, hi = jr[:, 0] + exc.range_margin, jr[:, 1] - exc.range_margin
-    kp = np.broadcast_to(robot.kp, (T, J)).astype(np.float64)
-    kd = np.broadcast_to(robot.kd, (T, J)).astype(np.float64)
+    kp, kd = exc.gains(fp, T)
     zeros = np.zeros(J)
     # set the robot on the floor in the default pose, feet just touching
     data.qpos[fp.base_qpos + 3] = 1.0
@@ -261,20 +271,20 @@ def simulate_floating(plant: Plant, exc: FloatingExcitation, effects: list[Effec
         e.reset_state(data.qpos[fp.qpos_ids].copy(), state)
     balance = _Balance(fp, exc)
 
-    def tick(target_rows):
+    def tick(target_rows, kp_k, kd_k):
         for s in range(d):
-            data.ctrl[:] = fp.actuator_torque(data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids], target_rows[s], robot.kp,
-                                              robot.kd, zeros, effects, state)
+            data.ctrl[:] = fp.actuator_torque(data.qpos[fp.qpos_ids], data.qvel[fp.dof_ids], target_rows[s], kp_k,
+                                              kd_k, zeros, effects, state)
             mujoco.mj_step(m, data)
 
-    for _ in range(int(round(exc.settle_s / fp.control_dt))):
-        tick(np.repeat(np.clip(robot.q0 + balance.offsets(data), lo, hi)[None], d, 0))
+    for _ in range(int(round(exc.settle_s / fp.control_dt))):  # settles under the first tick's gains
+        tick(np.repeat(np.clip(robot.q0 + balance.offsets(data), lo, hi)[None], d, 0), kp[0], kd[0])
     delay = effect_delay(effects, J)
     qpos, qvel, q_target = np.empty((T, m.nq)), np.empty((T, m.nv)), np.empty((T, J))
     for k in range(T):
         qpos[k], qvel[k] = data.qpos, data.qvel
         q_target[k] = np.clip(robot.q0 + wave[k] + balance.offsets(data), lo, hi)
-        tick(_delayed(fp, t, q_target, k, delay) if np.any(delay) else np.repeat(q_target[k][None], d, 0))
+        tick(_delayed(fp, t, q_target, k, delay) if np.any(delay) else np.repeat(q_target[k][None], d, 0), kp[k], kd[k])
     fp.apply_model_edits([])
     q_meas, qd_meas, optional = measured_signals(fp, qpos, qvel, sensor_offset(effects, J), noise, rng)
     return Recording(t=t, joint_names=robot.joint_names, q=q_meas, qd=qd_meas, q_target=q_target, kp=kp, kd=kd,

@@ -476,7 +476,11 @@ joint is fitted and its best tried. Seed-31 standing case 5: the shoulder's 11.6
 644, 603 on three stance-leg joints whose best candidates, 0.6-2 mrad encoder offsets, fail with held-out gains of
 0-19 %), is claimed as 9.7 ms (held-out gain 100 %). On the seed-33 standing recordings (tuning set) the extra tries
 claimed nothing on the 4 clean controls and the 3 misses (their tried candidates, all 0.3-22 mrad offsets, gain
-<= 7 %); each try costs one joint's fits (~6 s standing) and a twin floor, only where the earlier ones failed."""
+<= 7 %); each try costs one joint's fits (~6 s standing) and a twin floor, only where the earlier ones failed.
+Since the screen is whitened, a joint past the first FALLBACK_JOINTS is fitted only where its screen score reaches
+FALLBACK_MIN_SCREEN: over 46 standing recordings (seeds 31, 33; 12 s and 60 s) every claim came from the screen's
+first joint (scores 110-17,700), and the 3rd-4th joints of the slowest case (60-s ground friction: 11 and 9) took
+24 of its 144 s for candidates that all stayed below the gain rule."""
 FALLBACK_JOINTS = 2
 """Joints fitted by the replay fallback, the linear screen's best first (`_screen_scores`). It ranks by the
 whitened cost a first-order step removes: unwhitened (the cost in floor units), it favoured the stance-leg joints
@@ -506,6 +510,10 @@ itself, a fitted Coulomb friction of 0.16 N m, which removed 14,400 floor units 
 the concealed viscous friction b = 1.35, which removed 17,500: seed-33 standing case 6). The rule keeps the small
 encoder offsets that a standing leg's start-state noise favours out of the tries (seed-31 case 6: a -1.1 mrad
 offset on the hip, claimed in place of its viscous friction)."""
+FALLBACK_MIN_SCREEN = FALLBACK_MIN_WHITENED
+"""A joint past the first FALLBACK_JOINTS is fitted only where its whitened screen score reaches this, i.e. where a
+first-order step on it alone would already pass the gain rule (on a clean joint the score is chi-square; each
+joint's fits cost ~12 s on a 60-s standing recording). See FALLBACK_MAX_JOINTS."""
 SCREEN_TWINS = 8
 """Noise-only residual samples (`_noise_residuals`) that whiten the linear screen's score (`_screen_scores`)."""
 
@@ -698,7 +706,10 @@ def _replay_joint_fallback(fp, rp, var, whole, joint_claims, train, held, floor,
         diag.notes.append(f"replay fallback: {c.effect} on {names[c.joint]} and {alt.effect} on {names[alt.joint]} "
                           f"are hard to tell apart (training replay BIC {options[0][0]:.0f} vs {options[1][0]:.0f})")
     queue = [o for k, o in enumerate(options) if o[1].joint not in {p[1].joint for p in options[:k]}]
-    pending = order[FALLBACK_JOINTS:]
+    pending = [j for j in order[FALLBACK_JOINTS:] if score[free.index(j)] >= FALLBACK_MIN_SCREEN]
+    if len(pending) < len(order[FALLBACK_JOINTS:]):
+        diag.notes.append(f"replay fallback: {len(order[FALLBACK_JOINTS:]) - len(pending)} further screened joint(s) "
+                          f"not fitted (screen score below {FALLBACK_MIN_SCREEN:g})")
     while queue or pending:
         if not queue:
             queue = fit_joint(pending.pop(0))[:1]

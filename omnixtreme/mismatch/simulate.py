@@ -17,6 +17,16 @@ from omnixtreme.mismatch.recording import Recording
 from omnixtreme.mismatch.replay import effect_delay, sensor_offset
 
 
+def stepped_gains(plant: Plant, T: int, kd_schedule, gain_block_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(kp, kd), each (T, J): the robot's nominal gains, kd cycled through the factors `kd_schedule` in blocks of
+    `gain_block_s` seconds (the gain steps of a system-identification test)."""
+    robot = plant.robot
+    block = (np.arange(T) * plant.control_dt // gain_block_s).astype(int)
+    factor = np.asarray(kd_schedule, dtype=np.float64)[block % len(kd_schedule)]
+    kp = np.broadcast_to(robot.kp, (T, robot.num_joints)).astype(np.float64)
+    return kp, robot.kd[None] * factor[:, None]
+
+
 @dataclass
 class Excitation:
     """Gantry excitation: per-joint multisine (random phases) around the default pose, inside joint limits."""
@@ -41,11 +51,7 @@ class Excitation:
 
     def gains(self, plant: Plant, T: int) -> tuple[np.ndarray, np.ndarray]:
         """(kp, kd), each (T, J): nominal gains, kd stepped through `kd_schedule`."""
-        robot = plant.robot
-        block = np.arange(T) * plant.control_dt // self.gain_block_s
-        factor = np.asarray(self.kd_schedule, dtype=np.float64)[block.astype(int) % len(self.kd_schedule)]
-        kp = np.broadcast_to(robot.kp, (T, robot.num_joints)).copy()
-        return kp, robot.kd[None] * factor[:, None]
+        return stepped_gains(plant, T, self.kd_schedule, self.gain_block_s)
 
     def targets(self, plant: Plant, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(t (T,), q_target (T, J)) at the control rate."""

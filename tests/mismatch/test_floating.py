@@ -31,6 +31,20 @@ def test_floating_recording_has_base_state_and_replays_exactly(plant, tmp_path):
     assert np.abs(res.res_q).max() < 1e-9  # full-state resets reproduce noise-free data
 
 
+def test_floating_kd_schedule_steps_the_damping_and_replays_exactly(plant):
+    """A standing recording can step kd (as the gantry one): the recording carries the stepped gains, and the
+    replay, which reads them per tick, reproduces noise-free data."""
+    exc = FloatingExcitation(duration_s=2.0, kd_schedule=(1.0, 0.5), gain_block_s=1.0)
+    rec = simulate_recording(plant, exc, [], SensorNoise(0, 0, 0, 0, 0, 0), seed=2)
+    half = int(round(1.0 / rec.control_dt))
+    assert np.allclose(rec.kd[:half], plant.robot.kd) and np.allclose(rec.kd[half:], 0.5 * plant.robot.kd)
+    assert np.allclose(rec.kp, plant.robot.kp)
+    res = FloatingReplayer(plant.floating_twin(), rec, ReplayConfig(0.4)).run()
+    assert np.abs(res.res_q).max() < 1e-9
+    constant = simulate_recording(plant, FloatingExcitation(duration_s=2.0), [], SensorNoise(0, 0, 0, 0, 0, 0), seed=2)
+    assert np.allclose(constant.kd, plant.robot.kd) and np.abs(constant.q - rec.q)[half + 5:].max() > 1e-6
+
+
 def test_floating_clean_is_none(plant):
     rec = simulate_recording(plant, FloatingExcitation(duration_s=DURATION), [], seed=21)
     report = diagnose(plant, rec).report

@@ -158,6 +158,7 @@ def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(m
     monkeypatch.setattr(fd, "FALLBACK_EFFECTS", ("kp_scale",))
     monkeypatch.setattr(cfg, "delta_bic", -1e9)  # every candidate is significant enough to be tested
     monkeypatch.setattr(fd, "FALLBACK_MIN_WHITENED", -np.inf)
+    monkeypatch.setattr(fd, "FALLBACK_MIN_SCREEN", -np.inf)
     tried = []
 
     def claim(fp, rp, var, effs, joint_claims, c, *args):
@@ -172,6 +173,12 @@ def test_fallback_tries_the_next_screened_joints_when_the_best_candidate_fails(m
     monkeypatch.setattr(fd, "_fallback_claim", lambda *a: tried.append(a[5].joint))
     assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
     assert tried[2:] == ranking[2:fd.FALLBACK_MAX_JOINTS] and len(tried) == fd.FALLBACK_MAX_JOINTS
+    # a further joint whose screen score is below FALLBACK_MIN_SCREEN is not fitted (ranking[3] scores 2)
+    monkeypatch.setattr(fd, "FALLBACK_MIN_SCREEN", 2.5)
+    tried.clear()
+    assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
+    assert tried == tried[:2] + [ranking[2]] and len(tried) == 3
+    assert any("1 further screened joint(s) not fitted" in n for n in diag.notes)
 
 
 def test_fallback_tries_no_candidate_whose_whitened_gain_noise_alone_reaches(monkeypatch):
@@ -190,5 +197,6 @@ def test_fallback_tries_no_candidate_whose_whitened_gain_noise_alone_reaches(mon
     assert fd._replay_joint_fallback(fp, rp, var, [], [], train, held, floor, cfg, diag) == ([], [])
     assert tried == []
     gains = [c["whitened_gain"] for c in diag.candidates if "whitened_gain" in c]
-    assert len(gains) == 2 * fd.FALLBACK_MAX_JOINTS and max(gains) < fd.FALLBACK_MIN_WHITENED
+    # the first FALLBACK_JOINTS joints are fitted whatever their screen score; on clean data no further one
+    assert len(gains) == 2 * fd.FALLBACK_JOINTS and max(gains) < fd.FALLBACK_MIN_WHITENED
     assert any("not tried, whitened gain below" in n for n in diag.notes)
