@@ -27,6 +27,7 @@ def _load(path: Path) -> dict:
     return json.loads(path.read_text())
 
 
+# _fmt/_pm mirror omnixtreme.eval.runner's cell formatting; kept here so that rendering docs imports no torch
 def _fmt(x, digits=1, scale=1.0) -> str:
     return "—" if x is None else f"{scale * x:.{digits}f}"
 
