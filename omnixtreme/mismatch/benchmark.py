@@ -500,6 +500,8 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
               "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
               "per_effect": per_effect, "cases": rows,
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
+    if lib is None:
+        result["kd_schedule"] = list(KD_SCHEDULE)
     print(json.dumps(summary, indent=2))
     # beside the recordings too: a docs=false (tuning) run's result can still be rendered with write_floating_docs
     (out / "floating_result.json").write_text(json.dumps(result, indent=2))
@@ -535,7 +537,9 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
     what = (f"the G1 on the floor tracking `{Path(result['excitation']['motion']).stem}` under the expert "
             f"`{Path(result['excitation']['policy']).name}` (`PolicyExcitation`: 50-Hz policy, clip looped, "
             "random start frame per case)" if policy else
-            "the G1 standing on the floor (balance loop + multisine, `FloatingExcitation`)")
+            "the G1 standing on the floor (balance loop + multisine, `FloatingExcitation`"
+            + (f"; kd stepped through {tuple(result['kd_schedule'])} in 5-s blocks" if result.get("kd_schedule") else "")
+            + ")")
     lines = [f"# Mismatch benchmark, floating base{', policy-driven' if policy else ''}\n",
              f"Command: `{result['command']}`  ",
              f"Device: {result['device']}; {result['recording_s']:g}-s recordings of {what}; "
