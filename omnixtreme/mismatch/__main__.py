@@ -2,13 +2,15 @@
         python -m omnixtreme.mismatch benchmark out=<dir> [cases=N seed=S duration=SECONDS controls=N docs=true|false]
                                                  [floating=N out_of_library=true|false]
                                                  [floating_policy=<expert.safetensors> floating_motion=<clip>]
+                                                 [floating_kd_steps=true|false]
 
 benchmark: `cases` concealed library-effect cases (cycling through every fitted effect), `controls` clean
 controls and two out-of-library effects; docs=true (default) writes docs/results/mismatch.{json,md}.
 floating=N (default 0) adds N floating-base cases (robot standing on the floor: mass_offset, ground_friction,
 clean control in turn) -> docs/results/mismatch_floating.{json,md}; out_of_library=false skips those two.
 floating_policy + floating_motion (optional floating_clip=I): the floating cases are that exported tracking expert
-following the clip (looped, random start frame per case) instead of standing -> docs/results/mismatch_policy.{json,md}."""
+following the clip (looped, random start frame per case) instead of standing -> docs/results/mismatch_policy.{json,md}.
+floating_kd_steps=true: the standing recordings step kd in 5-s blocks, as the gantry ones (default: constant kd)."""
 
 from __future__ import annotations
 
@@ -57,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
                   floating=int(kv.get("floating", 0)),
                   out_of_library=kv.get("out_of_library", "true").lower() != "false",
                   floating_policy=kv.get("floating_policy"), floating_motion=kv.get("floating_motion"),
-                  floating_clip=int(kv.get("floating_clip", 0)))
+                  floating_clip=int(kv.get("floating_clip", 0)),
+                  floating_kd_steps=kv.get("floating_kd_steps", "false").lower() == "true")
     return 0
 
 

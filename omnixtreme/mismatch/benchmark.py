@@ -134,8 +134,8 @@ EFFECTS = ("action_delay", "kp_scale", "kd_scale", "armature", "viscous_friction
            "encoder_offset", "torque_limit", "torque_speed_limit", "power_limit")
 OUT_OF_LIBRARY = ("cogging_torque", "gain_drift")
 KD_SCHEDULE = (1.0, 0.6, 1.4)
-"""Every gantry and standing benchmark recording steps kd through these factors in 5-s blocks (a gain-stepping
-test: at a constant kd, kd_scale and viscous_friction are one torque)."""
+"""Every gantry benchmark recording (and, with floating_kd_steps, every standing one) steps kd through these factors
+in 5-s blocks (a gain-stepping test: at a constant kd, kd_scale and viscous_friction are one torque)."""
 HIGH_AMPLITUDE = 0.7
 """Multisine amplitude [rad] of the limit-family cases and of half the clean controls (a saturation test)."""
 
@@ -143,19 +143,20 @@ HIGH_AMPLITUDE = 0.7
 def run_benchmark(out: str, cases: int = 33, seed: int = 0, duration_s: float = 60.0, controls: int = 6,
                   write_docs: bool = True, floating: int = 0, out_of_library: bool = True,
                   floating_policy: str | None = None, floating_motion: str | None = None,
-                  floating_clip: int = 0) -> dict:
+                  floating_clip: int = 0, floating_kd_steps: bool = False) -> dict:
     """`cases` concealed gantry cases, `controls` clean ones and (out_of_library) the two out-of-library
     effects; then, opt-in, `floating` floating-base cases (`run_floating`, their own random stream, so the
     gantry cases of a seed do not change with it) written to docs/results/mismatch_floating.{json,md}; with
     `floating_policy` (an exported expert) and `floating_motion` (its clip) the floating cases are the expert
-    tracking the clip (`policy_floating.PolicyExcitation`) -> docs/results/mismatch_policy.{json,md}."""
+    tracking the clip (`policy_floating.PolicyExcitation`) -> docs/results/mismatch_policy.{json,md}.
+    `floating_kd_steps`: the standing recordings step kd through KD_SCHEDULE as the gantry ones do."""
     out = Path(out)
     result = {}
     if cases or controls or out_of_library:
         result = _run_fixed(out, cases, seed, duration_s, controls, write_docs, out_of_library)
     if floating:
         result["floating"] = run_floating(out, floating, seed, duration_s, write_docs, floating_policy,
-                                          floating_motion, floating_clip)
+                                          floating_motion, floating_clip, floating_kd_steps)
     return result
 
 
@@ -365,12 +366,14 @@ def _floating_identifiable(plant, exc, effects, case_seed, noise, joints=()) -> 
 
 
 def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs: bool = True,
-                 policy: str | None = None, motion: str | None = None, clip: int = 0) -> dict:
+                 policy: str | None = None, motion: str | None = None, clip: int = 0, kd_steps: bool = False) -> dict:
     """Floating-base cases (robot standing on the floor, `FloatingExcitation`; or, with `policy` and `motion`,
     the expert tracking the clip from a random start frame, `PolicyExcitation`): concealed whole-body and
     per-joint effects and clean controls, diagnosed blind; scored like the gantry cases (joints right = no
     joints claimed and, for mass_offset, the right body). A policy-driven case whose recorded run fell
-    (pelvis below MIN_PELVIS_HEIGHT) is reported (`policy_run`, summary `runs_fell`) and left out of the scores."""
+    (pelvis below MIN_PELVIS_HEIGHT) is reported (`policy_run`, summary `runs_fell`) and left out of the scores.
+    `kd_steps`: standing recordings step kd through KD_SCHEDULE (off by default: on the seed-33 tuning set it named
+    11/15 against 13/15 at a constant kd; docs/results/mismatch_floating.md)."""
     from omnixtreme.mismatch.floating import REPLAY_THREADS, FloatingExcitation
 
     out = Path(out)
@@ -391,7 +394,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         r = lambda: rng.uniform(0.5, 2.0)  # noqa: E731
         noise = SensorNoise(2e-4 * r(), 0.01 * r(), 2e-4 * r(), 1e-3 * r(), 0.01 * r(), 0.01 * r())
         if lib is None:
-            exc = FloatingExcitation(duration_s=duration_s, kd_schedule=KD_SCHEDULE)
+            exc = FloatingExcitation(duration_s=duration_s, kd_schedule=KD_SCHEDULE if kd_steps else (1.0,))
         else:
             from omnixtreme.mismatch.policy_floating import PolicyExcitation
 
@@ -481,7 +484,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
         "max_runtime_s": float(np.max([r["runtime_s"] for r in rows])),
     }
     command = (f"python -m omnixtreme.mismatch benchmark out={out} cases=0 controls=0 out_of_library=false "
-               f"floating={cases} seed={seed} duration={duration_s:g}")
+               f"floating={cases} seed={seed} duration={duration_s:g}" + (" floating_kd_steps=true" if kd_steps else ""))
     if lib is not None:
         runs = [r["policy_run"] for r in rows]
         summary.update({"runs_fell": len(fallen), "fallen_cases": fallen,
@@ -500,7 +503,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
               "recording_s": duration_s, "total_wall_s": time.time() - t_start, "summary": summary,
               "per_effect": per_effect, "cases": rows,
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
-    if lib is None:
+    if lib is None and kd_steps:
         result["kd_schedule"] = list(KD_SCHEDULE)
     print(json.dumps(summary, indent=2))
     # beside the recordings too: a docs=false (tuning) run's result can still be rendered with write_floating_docs
