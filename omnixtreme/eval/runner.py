@@ -186,7 +186,8 @@ def evaluate(policy, motion_path: str | Path, settings: EvalSettings | None = No
         per_window = []
         for s in starts:
             wm = summarize(acc, mask & (start_of == s), dt)
-            per_window.append({"start_s": round(s * dt, 6), "success": wm.success, "mpjpe_mm": wm.mpjpe_mm})
+            per_window.append({"start_s": round(s * dt, 6), "success": wm.success, "mpjpe_mm": wm.mpjpe_mm,
+                               "success_se": wm.success_se, "mpjpe_se_mm": wm.mpjpe_se_mm})
         rows.append({"clip": motion.clip_names[c], "duration_s": float(motion.clip_durations[c]),
                      "windows": len(starts), **asdict(m), "per_window": per_window})
         if exb_all is not None:

@@ -35,6 +35,7 @@ def test_zero_policy_eval_writes_json_and_markdown(zero_policy, tmp_path):
     (row,) = data["clips"]
     assert row["clip"] == "squat" and row["windows"] == 2 and row["rollouts"] == 4
     assert [w["start_s"] for w in row["per_window"]] == [0.0, 2.0]
+    assert all({"success_se", "mpjpe_se_mm"} <= set(w) for w in row["per_window"])
     for key in METRIC_KEYS:
         assert key in row and key in data["aggregate"], key
     assert 0 < row["mpjpe_mm"] < 1000 and row["dvel_mm_per_frame"] > 0 and row["dacc_mm_per_frame2"] > 0
