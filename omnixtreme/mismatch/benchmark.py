@@ -373,7 +373,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
     joints claimed and, for mass_offset, the right body). A policy-driven case whose recorded run fell
     (pelvis below MIN_PELVIS_HEIGHT) is reported (`policy_run`, summary `runs_fell`) and left out of the scores.
     `kd_steps`: standing recordings step kd through KD_SCHEDULE (off by default: on the seed-33 tuning set it named
-    11/15 against 13/15 at a constant kd; docs/results/mismatch_floating.md)."""
+    11/15 against 13/15 at a constant kd; docs/results/mismatch_floating_kd_steps.md)."""
     from omnixtreme.mismatch.floating import REPLAY_THREADS, FloatingExcitation
 
     out = Path(out)
