@@ -20,9 +20,14 @@ from omnixtreme.mismatch.replay import effect_delay, sensor_offset
 def stepped_gains(plant: Plant, T: int, kd_schedule, gain_block_s: float) -> tuple[np.ndarray, np.ndarray]:
     """(kp, kd), each (T, J): the robot's nominal gains, kd cycled through the factors `kd_schedule` in blocks of
     `gain_block_s` seconds (the gain steps of a system-identification test)."""
+    factors = np.asarray(kd_schedule, dtype=np.float64)
+    if factors.ndim != 1 or len(factors) == 0 or not np.all(np.isfinite(factors) & (factors > 0)):
+        raise ValueError(f"kd_schedule must be a non-empty list of positive factors on kd, got {kd_schedule!r}")
+    if not gain_block_s > 0:
+        raise ValueError(f"gain_block_s must be a positive length in seconds, got {gain_block_s!r}")
     robot = plant.robot
     block = (np.arange(T) * plant.control_dt // gain_block_s).astype(int)
-    factor = np.asarray(kd_schedule, dtype=np.float64)[block % len(kd_schedule)]
+    factor = factors[block % len(factors)]
     kp = np.broadcast_to(robot.kp, (T, robot.num_joints)).astype(np.float64)
     return kp, robot.kd[None] * factor[:, None]
 

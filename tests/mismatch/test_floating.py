@@ -43,6 +43,10 @@ def test_floating_kd_schedule_steps_the_damping_and_replays_exactly(plant):
     assert np.abs(res.res_q).max() < 1e-9
     constant = simulate_recording(plant, FloatingExcitation(duration_s=2.0), [], SensorNoise(0, 0, 0, 0, 0, 0), seed=2)
     assert np.allclose(constant.kd, plant.robot.kd) and np.abs(constant.q - rec.q)[half + 5:].max() > 1e-6
+    for bad in [FloatingExcitation(kd_schedule=()), FloatingExcitation(kd_schedule=(1.0, -0.5)),
+                FloatingExcitation(gain_block_s=0.0)]:
+        with pytest.raises(ValueError, match="kd_schedule|gain_block_s"):
+            bad.gains(plant, 10)
 
 
 def test_floating_clean_is_none(plant):
