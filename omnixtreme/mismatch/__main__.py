@@ -28,6 +28,14 @@ def _parse(args: list[str]) -> dict[str, str]:
     return kv
 
 
+def _flag(kv: dict[str, str], key: str, default: bool) -> bool:
+    """A true/false argument; anything else is one error naming it (a typo must not flip it silently)."""
+    value = kv.get(key, str(default)).lower()
+    if value not in ("true", "false"):
+        raise SystemExit(f"{key}={kv[key]!r}: expected true or false\n{__doc__}")
+    return value == "true"
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] not in ("diagnose", "benchmark"):
@@ -55,12 +63,12 @@ def main(argv: list[str] | None = None) -> int:
 
     run_benchmark(out=kv.get("out", "outputs/mismatch_benchmark"), cases=int(kv.get("cases", 33)),
                   seed=int(kv.get("seed", 0)), duration_s=float(kv.get("duration", 60)),
-                  controls=int(kv.get("controls", 6)), write_docs=kv.get("docs", "true").lower() != "false",
+                  controls=int(kv.get("controls", 6)), write_docs=_flag(kv, "docs", True),
                   floating=int(kv.get("floating", 0)),
-                  out_of_library=kv.get("out_of_library", "true").lower() != "false",
+                  out_of_library=_flag(kv, "out_of_library", True),
                   floating_policy=kv.get("floating_policy"), floating_motion=kv.get("floating_motion"),
                   floating_clip=int(kv.get("floating_clip", 0)),
-                  floating_kd_steps=kv.get("floating_kd_steps", "false").lower() == "true")
+                  floating_kd_steps=_flag(kv, "floating_kd_steps", False))
     return 0
 
 

@@ -74,6 +74,13 @@ def test_cli_writes_report_and_identified_actuator(plant, tmp_path):
     assert act.kp[0, j] == pytest.approx(0.7 * plant.robot.kp[j], rel=0.2)
 
 
+@pytest.mark.parametrize("arg", ["docs=no", "out_of_library=0", "floating_kd_steps=yes"])
+def test_benchmark_cli_rejects_a_flag_that_is_not_true_or_false(arg, tmp_path):
+    with pytest.raises(SystemExit, match=f"{arg.split('=')[0]}=.*expected true or false"):
+        main(["benchmark", f"out={tmp_path}", "cases=0", "controls=0", arg])
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
 def test_identified_actuator_null_equals_ideal_pd(plant):
     robot = plant.robot
     ideal, ident = make_actuator("ideal_pd", robot, 2), make_actuator("identified", robot, 2)
