@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from omnixtreme.mismatch.effects import Effect
-from omnixtreme.mismatch.plant import Plant, PlantConfig
+from omnixtreme.mismatch.effects import Effect, KdScale, KpScale
+from omnixtreme.mismatch.plant import Plant, PlantConfig, without_sensors
 from omnixtreme.mismatch.recording import Recording, RecordingError
 from omnixtreme.mismatch.replay import (ReplayConfig, ReplayResult, effect_delay, sensor_offset, threads_ok,
                                         window_starts)
@@ -78,6 +78,16 @@ def _as_slice(ids: np.ndarray):
     return ids
 
 
+def _outside_motor_law(effect) -> bool:
+    """Whether an effect leaves the per-substep motor law alone but for its PD gains: a built-in gain scale
+    (elementwise, so it may be applied to a whole window's (ticks, J) gains at once) or an effect without
+    sensed / gains / limit hooks and without per-step state (model edits, action delay)."""
+    if type(effect) in (KpScale, KdScale):  # not subclasses: their gains may not be elementwise
+        return True
+    cls = type(effect)
+    return not effect.stateful and all(getattr(cls, h) is getattr(Effect, h) for h in ("sensed", "gains", "limit"))
+
+
 class FloatingPlant(Plant):
     """The nominal plant on the floor: the scene's free joint and floor kept (same robot, actuator, step)."""
 
@@ -106,6 +116,7 @@ class FloatingPlant(Plant):
         for name, arm in zip(self.robot.joint_names, self.robot.armature):
             spec.joint(name).armature = float(arm)
         spec.option.timestep = self.cfg.physics_dt
+        without_sensors(spec)
         return spec.compile()
 
     def dof_names(self) -> tuple[str, ...]:
@@ -129,8 +140,14 @@ class FloatingPlant(Plant):
         qi, di = _as_slice(self.qpos_ids), _as_slice(self.dof_ids)
         model, qpos, qvel, ctrl, step = self.model, data.qpos, data.qvel, data.ctrl, mujoco.mj_step
         # this loop is most of a floating diagnosis (~0.6 M substeps for 60 s): without effects the nominal law
-        # writes straight into ctrl from views of the state; effects get copies (they may edit q in place)
-        nominal = not effects and self._torch_actuator is None
+        # writes straight into ctrl from views of the state; effects get copies (they may edit q in place).
+        # Effects that act on the motor law only through its gains, or not at all (model edits; a delay is in
+        # `targets`), take the nominal path with their gains applied once per tick: the same numbers, ~18 % less
+        # time per substep than the per-substep hooks
+        nominal = self._torch_actuator is None and all(_outside_motor_law(e) for e in effects)
+        if effects and nominal:
+            for e in effects:
+                kp, kd = e.gains(kp, kd)
         for s in range(S):
             k = s // record_every
             if nominal:

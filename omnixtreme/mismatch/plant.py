@@ -18,6 +18,13 @@ from omnixtreme.mismatch.effects import Effect
 from omnixtreme.robot import RobotConfig, load_robot
 
 
+def without_sensors(spec: mujoco.MjSpec) -> None:
+    """Turn the MJCF's sensors off (mjDSBL_SENSOR): nothing in the mismatch tool reads sensordata, the dynamics are
+    unchanged, and the pelvis accelerometer would cost a post-constraint RNE pass every substep (~4 % of a floating
+    replay's mj_step; the training sim turns them off for the same reason, `SimConfig.sensors`)."""
+    spec.option.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+
+
 @dataclass
 class PlantConfig:
     """What the user trains with: robot, actuator law and sim settings (defaults = the project's)."""
@@ -98,6 +105,7 @@ class Plant:
                 spec.delete(joint)
         root.pos = [0.0, 0.0, self.cfg.gantry_height]
         spec.option.timestep = self.cfg.physics_dt
+        without_sensors(spec)
         return spec.compile()
 
     def apply_model_edits(self, effects: list[Effect]) -> None:

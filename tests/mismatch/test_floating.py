@@ -128,6 +128,38 @@ def test_floating_replay_threads_match_one_thread(plant, monkeypatch):
     assert len(set(seen)) == 1
 
 
+def test_gain_only_effects_take_the_nominal_path_with_the_same_numbers(plant, monkeypatch):
+    """Effects that act on the motor law only through its gains, or not at all, skip the per-substep hooks (their
+    gains are applied once per tick) and predict bit for bit what the per-substep law predicts (a KpScale
+    subclass, which may not be elementwise, takes that law); the mismatch plants compile without sensors."""
+    import mujoco
+
+    from omnixtreme.mismatch.effects import KdScale, KpScale
+
+    class SlowKp(KpScale):
+        pass
+
+    class SlowKd(KdScale):
+        pass
+
+    fp = plant.floating_twin()
+    for model in (fp.model, plant.model):
+        assert model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    rec = simulate_recording(plant, FloatingExcitation(duration_s=2.0, kd_schedule=(1.0, 0.6), gain_block_s=1.0), [],
+                             seed=5)
+    rp = FloatingReplayer(fp, rec, ReplayConfig(0.4, threads=1))
+    extra = [make_effect("action_delay", fp.robot, [4], delay_s=[0.01]),
+             make_effect("mass_offset", fp.robot, body="pelvis", delta_kg=1.0)]
+    fast = rp.run([KpScale(fp.robot, [3], scale=[1.3]), KdScale(fp.robot, [3, 5], scale=[0.6, 1.4])] + extra)
+    hooks = []
+    monkeypatch.setattr(fp, "actuator_torque", lambda *a, real=fp.actuator_torque: hooks.append(1) or real(*a))
+    slow = rp.run([SlowKp(fp.robot, [3], scale=[1.3]), SlowKd(fp.robot, [3, 5], scale=[0.6, 1.4])] + extra)
+    assert hooks, "a KpScale subclass must take the per-substep motor law"
+    assert np.array_equal(fast.q_pred, slow.q_pred) and np.array_equal(fast.qd_pred, slow.qd_pred)
+    nominal = rp.run([])
+    assert np.abs(fast.q_pred - nominal.q_pred).max() > 1e-5  # the gains did act
+
+
 def test_capped_windows_are_spread_and_replay_as_the_full_set(plant):
     """A long recording keeps `max_windows` windows spread evenly (first and last kept), each replayed exactly as
     in the uncapped replayer; the one-tick parts read only the ticks inside them."""
