@@ -505,6 +505,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
     if lib is None and kd_steps:
         result["kd_schedule"] = list(KD_SCHEDULE)
+        result["gain_block_s"] = FloatingExcitation().gain_block_s
     print(json.dumps(summary, indent=2))
     # beside the recordings too: a docs=false (tuning) run's result can still be rendered with write_floating_docs
     (out / "floating_result.json").write_text(json.dumps(result, indent=2))
@@ -541,7 +542,7 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
             f"`{Path(result['excitation']['policy']).name}` (`PolicyExcitation`: 50-Hz policy, clip looped, "
             "random start frame per case)" if policy else
             "the G1 standing on the floor (balance loop + multisine, `FloatingExcitation`"
-            + (f"; kd stepped through {tuple(result['kd_schedule'])} in 5-s blocks" if result.get("kd_schedule") else "")
+            + (f"; kd stepped through {tuple(result['kd_schedule'])} in {result.get('gain_block_s', 5.0):g}-s blocks" if result.get("kd_schedule") else "")
             + ")")
     lines = [f"# Mismatch benchmark, floating base{', policy-driven' if policy else ''}\n",
              f"Command: `{result['command']}`  ",

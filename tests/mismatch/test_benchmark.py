@@ -52,5 +52,6 @@ def test_floating_docs_of_another_recording_length_get_their_own_files(tmp_path)
     assert "60-s recordings" in (tmp_path / "mismatch_floating_60s.md").read_text()
     assert "kd stepped" not in (tmp_path / "mismatch_floating.md").read_text()
     write_floating_docs({"command": "c", "device": "CPU", "recording_s": 12.0, "total_wall_s": 1.0, "cases": [],
-                         "summary": {}, "excitation": "standing", "kd_schedule": [1.0, 0.6, 1.4]}, tmp_path)
-    assert "kd stepped through (1.0, 0.6, 1.4)" in (tmp_path / "mismatch_floating.md").read_text()
+                         "summary": {}, "excitation": "standing", "kd_schedule": [1.0, 0.6, 1.4], "gain_block_s": 2.5},
+                        tmp_path)
+    assert "kd stepped through (1.0, 0.6, 1.4) in 2.5-s blocks" in (tmp_path / "mismatch_floating.md").read_text()
