@@ -138,6 +138,7 @@ def quantize_int8(src: str | Path, dst: str | Path, method: str = "dynamic", blo
     import onnx
 
     dst = Path(dst)
+    src_model = None
     if method == "dynamic":
         from onnxruntime.quantization import QuantType, quantize_dynamic
 
@@ -147,15 +148,18 @@ def quantize_int8(src: str | Path, dst: str | Path, method: str = "dynamic", blo
         from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
 
         # accuracy_level 4: int8 activations in the kernel (the fast path on x86); symmetric blocks
-        quantizer = MatMulNBitsQuantizer(gemm_as_matmul(onnx.load(str(src))), bits=8, block_size=block_size,
+        src_model = onnx.load(str(src))  # read once: the quantizer's input and the metadata below
+        meta = {p.key: p.value for p in src_model.metadata_props}
+        quantizer = MatMulNBitsQuantizer(gemm_as_matmul(src_model), bits=8, block_size=block_size,
                                          is_symmetric=True, accuracy_level=4)
         quantizer.process()
         quantizer.model.save_model_to_file(str(dst), False)
         what = f"weight-only int8, blocks of {block_size} (MatMulNBits)"
     else:
         raise ValueError(f"quantization method {method!r}: expected one of {QUANTIZATION}")
+    if src_model is None:
+        meta = {p.key: p.value for p in onnx.load(str(src), load_external_data=False).metadata_props}
     model = onnx.load(str(dst))
-    meta = {p.key: p.value for p in onnx.load(str(src), load_external_data=False).metadata_props}
     del model.metadata_props[:]
     for key, value in {**meta, "quantization": json.dumps(what)}.items():
         entry = model.metadata_props.add()
