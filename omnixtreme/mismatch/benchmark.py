@@ -542,7 +542,8 @@ def write_floating_docs(result: dict, docs: Path | None = None) -> None:
             f"`{Path(result['excitation']['policy']).name}` (`PolicyExcitation`: 50-Hz policy, clip looped, "
             "random start frame per case)" if policy else
             "the G1 standing on the floor (balance loop + multisine, `FloatingExcitation`"
-            + (f"; kd stepped through {tuple(result['kd_schedule'])} in {result.get('gain_block_s', 5.0):g}-s blocks" if result.get("kd_schedule") else "")
+            + (f"; kd stepped through {tuple(result['kd_schedule'])} in {result.get('gain_block_s', 5.0):g}-s blocks"
+               if result.get("kd_schedule") else "")
             + ")")
     lines = [f"# Mismatch benchmark, floating base{', policy-driven' if policy else ''}\n",
              f"Command: `{result['command']}`  ",

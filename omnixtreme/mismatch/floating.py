@@ -142,8 +142,8 @@ class FloatingPlant(Plant):
         # this loop is most of a floating diagnosis (~0.6 M substeps for 60 s): without effects the nominal law
         # writes straight into ctrl from views of the state; effects get copies (they may edit q in place).
         # Effects that act on the motor law only through its gains, or not at all (model edits; a delay is in
-        # `targets`), take the nominal path with their gains applied once per tick: the same numbers, ~18 % less
-        # time per substep than the per-substep hooks
+        # `targets`), take the nominal path with their gains applied once per tick: the same numbers without the
+        # per-substep hooks' copies and calls
         nominal = self._torch_actuator is None and all(_outside_motor_law(e) for e in effects)
         if effects and nominal:
             for e in effects:
