@@ -48,6 +48,9 @@ class Effect:
     the hooks keep per-step state only in the `state` dict they are given, never on the instance. False by
     default, since a user effect may (the benchmark's out-of-library cogging torque keeps the last q on itself);
     the library's effects set it."""
+    elementwise_gains = False
+    """Whether `gains` is elementwise in kp and kd, so that a replay may apply it once to a whole window's (ticks, J)
+    gains instead of every substep (the library's gain scales set it; a subclass that changes `gains` resets it)."""
 
     def __init__(self, robot, joints=(), **params):
         self.robot = robot
@@ -115,6 +118,7 @@ class KpScale(Effect):
 
     name = "kp_scale"
     specs = (ParamSpec("scale", "1", "1", "0.3", "3"),)
+    elementwise_gains = True
 
     def gains(self, kp, kd):
         return kp * self.params["scale"], kd
@@ -125,6 +129,7 @@ class KdScale(Effect):
 
     name = "kd_scale"
     specs = (ParamSpec("scale", "1", "1", "0.2", "5"),)
+    elementwise_gains = True
 
     def gains(self, kp, kd):
         return kp, kd * self.params["scale"]

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from omnixtreme.mismatch.effects import Effect, KdScale, KpScale
+from omnixtreme.mismatch.effects import Effect
 from omnixtreme.mismatch.plant import Plant, PlantConfig, without_sensors
 from omnixtreme.mismatch.recording import Recording, RecordingError
 from omnixtreme.mismatch.replay import (ReplayConfig, ReplayResult, effect_delay, sensor_offset, threads_ok,
@@ -79,13 +79,12 @@ def _as_slice(ids: np.ndarray):
 
 
 def _outside_motor_law(effect) -> bool:
-    """Whether an effect leaves the per-substep motor law alone but for its PD gains: a built-in gain scale
-    (elementwise, so it may be applied to a whole window's (ticks, J) gains at once) or an effect without
-    sensed / gains / limit hooks and without per-step state (model edits, action delay)."""
-    if type(effect) in (KpScale, KdScale):  # not subclasses: their gains may not be elementwise
-        return True
+    """Whether an effect leaves the per-substep motor law alone but for elementwise PD gains (`elementwise_gains`)
+    and keeps no per-step state: model edits, action delay, the library's gain scales."""
     cls = type(effect)
-    return not effect.stateful and all(getattr(cls, h) is getattr(Effect, h) for h in ("sensed", "gains", "limit"))
+    unchanged = lambda hook: getattr(cls, hook) is getattr(Effect, hook)  # noqa: E731
+    return (not effect.stateful and unchanged("sensed") and unchanged("limit")
+            and (unchanged("gains") or effect.elementwise_gains))
 
 
 class FloatingPlant(Plant):

@@ -129,18 +129,18 @@ def test_floating_replay_threads_match_one_thread(plant, monkeypatch):
 
 
 def test_gain_only_effects_take_the_nominal_path_with_the_same_numbers(plant, monkeypatch):
-    """Effects that act on the motor law only through its gains, or not at all, skip the per-substep hooks (their
-    gains are applied once per tick) and predict bit for bit what the per-substep law predicts (a KpScale
-    subclass, which may not be elementwise, takes that law); the mismatch plants compile without sensors."""
+    """Effects that act on the motor law only through elementwise gains, or not at all, skip the per-substep hooks
+    (their gains are applied once per tick) and predict bit for bit what the per-substep law predicts (gain scales
+    that do not declare `elementwise_gains` take that law); the mismatch plants compile without sensors."""
     import mujoco
 
     from omnixtreme.mismatch.effects import KdScale, KpScale
 
     class SlowKp(KpScale):
-        pass
+        elementwise_gains = False
 
     class SlowKd(KdScale):
-        pass
+        elementwise_gains = False
 
     fp = plant.floating_twin()
     for model in (fp.model, plant.model):
@@ -154,7 +154,7 @@ def test_gain_only_effects_take_the_nominal_path_with_the_same_numbers(plant, mo
     hooks = []
     monkeypatch.setattr(fp, "actuator_torque", lambda *a, real=fp.actuator_torque: hooks.append(1) or real(*a))
     slow = rp.run([SlowKp(fp.robot, [3], scale=[1.3]), SlowKd(fp.robot, [3, 5], scale=[0.6, 1.4])] + extra)
-    assert hooks, "a KpScale subclass must take the per-substep motor law"
+    assert hooks, "gains not declared elementwise must take the per-substep motor law"
     assert np.array_equal(fast.q_pred, slow.q_pred) and np.array_equal(fast.qd_pred, slow.qd_pred)
     nominal = rp.run([])
     assert np.abs(fast.q_pred - nominal.q_pred).max() > 1e-5  # the gains did act
