@@ -10,7 +10,8 @@ effect acts through one or more hooks the plant calls:
   limit(tau, qd)               torque the motor can really give (torque / speed / power limits);
   prepare(q_meas) / warm_start(state, tick)   optional: a stateful effect rebuilds its state at a replay
                                window start from the measured history (backlash: where the play sits).
-User effects subclass `Effect` and pass through `simulate_recording(effects=[...])` like the built-ins.
+User effects subclass `Effect` and pass through `simulate_recording(effects=[...])` like the built-ins; one whose
+`gains` is elementwise in kp, kd may set `elementwise_gains` (floating replays then apply it once per tick).
 """
 
 from __future__ import annotations
