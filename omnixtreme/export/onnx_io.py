@@ -59,8 +59,6 @@ def graph_metadata(graph: DeployGraph, robot: RobotConfig, control_dt: float = 0
 @torch.no_grad()
 def export_onnx(graph: DeployGraph, out: str | Path, metadata: dict[str, object], opset: int = 17) -> Path:
     """Trace `graph` (batch axis dynamic) into one self-contained .onnx file with `metadata` attached."""
-    import onnx
-
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     graph = graph.eval()
@@ -76,20 +74,31 @@ def export_onnx(graph: DeployGraph, out: str | Path, metadata: dict[str, object]
                           do_constant_folding=True)
     finally:
         torch.backends.mha.set_fastpath_enabled(fastpath)
-    model = onnx.load(str(out))
+    save_with_metadata(out, metadata)
+    return out
+
+
+def save_with_metadata(path: str | Path, metadata: dict[str, object]) -> None:
+    """Rewrite the graph at `path` with exactly `metadata` (every value stored as a JSON string)."""
+    import onnx
+
+    model = onnx.load(str(path))
     del model.metadata_props[:]
     for key, value in metadata.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, json.dumps(value)
-    onnx.save(model, str(out))
-    return out
+    onnx.save(model, str(path))
+
+
+def metadata_of(model) -> dict[str, object]:
+    """The decoded metadata of a loaded ModelProto."""
+    return {p.key: json.loads(p.value) for p in model.metadata_props}
 
 
 def read_metadata(path: str | Path) -> dict[str, object]:
     import onnx
 
-    model = onnx.load(str(path), load_external_data=False)
-    return {p.key: json.loads(p.value) for p in model.metadata_props}
+    return metadata_of(onnx.load(str(path), load_external_data=False))
 
 
 QUANTIZATION = ("dynamic", "blockwise")
@@ -138,18 +147,18 @@ def quantize_int8(src: str | Path, dst: str | Path, method: str = "dynamic", blo
     import onnx
 
     dst = Path(dst)
-    src_model = None
     if method == "dynamic":
         from onnxruntime.quantization import QuantType, quantize_dynamic
 
         quantize_dynamic(str(src), str(dst), weight_type=QuantType.QInt8, op_types_to_quantize=["MatMul", "Gemm"])
+        meta = read_metadata(src)
         what = "dynamic int8 (MatMul, Gemm)"
     elif method == "blockwise":
         from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
 
+        src_model = onnx.load(str(src))  # read once: the quantizer's input and the metadata
+        meta = metadata_of(src_model)
         # accuracy_level 4: int8 activations in the kernel (the fast path on x86); symmetric blocks
-        src_model = onnx.load(str(src))  # read once: the quantizer's input and the metadata below
-        meta = {p.key: p.value for p in src_model.metadata_props}
         quantizer = MatMulNBitsQuantizer(gemm_as_matmul(src_model), bits=8, block_size=block_size,
                                          is_symmetric=True, accuracy_level=4)
         quantizer.process()
@@ -157,14 +166,7 @@ def quantize_int8(src: str | Path, dst: str | Path, method: str = "dynamic", blo
         what = f"weight-only int8, blocks of {block_size} (MatMulNBits)"
     else:
         raise ValueError(f"quantization method {method!r}: expected one of {QUANTIZATION}")
-    if src_model is None:
-        meta = {p.key: p.value for p in onnx.load(str(src), load_external_data=False).metadata_props}
-    model = onnx.load(str(dst))
-    del model.metadata_props[:]
-    for key, value in {**meta, "quantization": json.dumps(what)}.items():
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    onnx.save(model, str(dst))
+    save_with_metadata(dst, {**meta, "quantization": what})
     return dst
 
 
