@@ -505,7 +505,7 @@ def run_floating(out: Path, cases: int, seed: int, duration_s: float, write_docs
               "excitation": "standing" if lib is None else {"policy": str(policy), "motion": str(motion), "clip": clip}}
     if lib is None and kd_steps:
         result["kd_schedule"] = list(KD_SCHEDULE)
-        result["gain_block_s"] = FloatingExcitation().gain_block_s
+        result["gain_block_s"] = exc.gain_block_s  # the excitation the cases used
     print(json.dumps(summary, indent=2))
     # beside the recordings too: a docs=false (tuning) run's result can still be rendered with write_floating_docs
     (out / "floating_result.json").write_text(json.dumps(result, indent=2))
