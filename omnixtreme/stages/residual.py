@@ -15,9 +15,9 @@ the value function fits the base's returns before the first policy gradient; the
 
 Actuation-aware defaults with their ablation switches: actuator=envelope (`motor_constraints`), dr=aggressive
 (`aggressive_dr`), knee power penalty (`power_penalty`, registered reward `knee_power`), termination
-thresholds x `termination_scale` (1.5). The run writes rsl-rl's `model_<it>.pt` (resume), and at the end a
-self-contained `residual_<it>.pt` (base included) that eval (`residual` loader) and export read, plus
-`history.json` and `summary.json`. Under torchrun: rsl-rl's multi-GPU PPO as in the expert stage, every rank with
+thresholds x `termination_scale` (1.5). The run writes rsl-rl's `model_<it>.pt` with `history.json` and the start
+sampler's state beside each (resume goes on with all three), and at the end a self-contained `residual_<it>.pt`
+(base included) that eval (`residual` loader) and export read, plus `summary.json`. Under torchrun: rsl-rl's multi-GPU PPO as in the expert stage, every rank with
 its own worlds and its own copy of the frozen base; rank 0 writes.
 """
 
@@ -35,7 +35,14 @@ from omnixtreme.algorithms.ppo import algorithm_config
 from omnixtreme.config import PROJECT_ROOT, ConfigError
 from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
 from omnixtreme.stages.distill_utils import check_lookahead, inherit_grounding
-from omnixtreme.stages.expert import _attach_progress_bar, env_config, latest_checkpoint, learn_within_budget
+from omnixtreme.stages.expert import (
+    _attach_progress_bar,
+    env_config,
+    latest_checkpoint,
+    learn_within_budget,
+    load_sampler_state,
+    save_training_state,
+)
 from omnixtreme.stages.history import TrainingHistory
 
 TINY_ACTOR = [32, 32]
@@ -130,12 +137,15 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         loaded = runner.current_learning_iteration
         runner.current_learning_iteration += 1  # rsl-rl stores the last finished iteration
         print(f"resumed from {checkpoint} (iteration {runner.current_learning_iteration})")
+        # without the start sampler's failure weights a resumed run restarts from uniform starts, easier than
+        # the ones it left off at: its training error steps down at every resume and creeps back
+        load_sampler_state(run_dir, env)
     total = int(st.max_iterations)
     # a run resumed across device calls keeps one curve and one clock (stage.max_minutes limits this call only)
     history = (TrainingHistory.resume(run_dir / "history.json", list(env.motion.clip_names), env.device, loaded)
                if loaded is not None else TrainingHistory(list(env.motion.clip_names), env.device))
     bar = _attach_progress_bar(runner, max(total - runner.current_learning_iteration, 0), history, "residual",
-                               st.get("max_minutes"))
+                               st.get("max_minutes"), run_dir)
     stopped_by_budget = False
     # phase 1: critic warm-up (actor frozen, fixed learning rate); phase 2: PPO on both
     warm = max(0, warmup - runner.current_learning_iteration)
@@ -176,7 +186,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                "termination_scale": env.termination_scale, "power_penalty": bool(st.power_penalty),
                "stopped_by_time_budget": stopped_by_budget,
                **history.summary(), **data_parallel}
-    history.write(run_dir / "history.json")
+    save_training_state(run_dir, history, env, it)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     print(f"residual run done: {out}")
     return summary

@@ -56,6 +56,11 @@ def test_resume_goes_on_with_the_checkpoint_and_its_curve(run, tmp_path):
 
     resumed = tmp_path / "res"
     shutil.copytree(run, resumed)
+    # the start sampler's failure weights come back on resume: poison them, and no bin can end at a fresh start's 0
+    state = torch.load(resumed / "sampler_state.pt")
+    assert state["iteration"] == 1 and state["fail_ema"].numel() > 1
+    state["fail_ema"].fill_(0.777)
+    torch.save(state, resumed / "sampler_state.pt")
     base = run.parent / "base"
     args = [a for a in TINY if not a.startswith("stage.max_iterations=")]
     res = subprocess.run([sys.executable, "-m", "omnixtreme.train", *args, "stage.max_iterations=4", "resume=true",
@@ -70,6 +75,8 @@ def test_resume_goes_on_with_the_checkpoint_and_its_curve(run, tmp_path):
     first = json.loads((run / "history.json").read_text())["iterations"]
     assert rows[:len(first)] == first and [r["iteration"] for r in rows[len(first):]] == [2, 3]
     assert rows[-1]["wall_s"] > first[-1]["wall_s"]  # one clock across the two calls
+    state = torch.load(resumed / "sampler_state.pt")
+    assert state["iteration"] == 3 and bool((state["fail_ema"] > 0.5).all())  # decayed from 0.777, not restarted
 
 
 def test_checkpoint_loads_and_exports_with_parity(run, tmp_path):
