@@ -17,8 +17,8 @@ Actuation-aware defaults with their ablation switches: actuator=envelope (`motor
 (`aggressive_dr`), knee power penalty (`power_penalty`, registered reward `knee_power`), termination
 thresholds x `termination_scale` (1.5). The run writes rsl-rl's `model_<it>.pt` with `history.json` and the start
 sampler's state beside each (resume goes on with all three), and at the end a self-contained `residual_<it>.pt`
-(base included) that eval (`residual` loader) and export read, plus `summary.json`. Under torchrun: rsl-rl's multi-GPU PPO as in the expert stage, every rank with
-its own worlds and its own copy of the frozen base; rank 0 writes.
+(base included) that eval (`residual` loader) and export read, plus `summary.json`. Under torchrun: rsl-rl's
+multi-GPU PPO as in the expert stage, every rank with its own worlds and its own copy of the frozen base; rank 0 writes.
 """
 
 from __future__ import annotations
