@@ -255,7 +255,8 @@ def _attach_progress_bar(runner, total: int, history: TrainingHistory, desc: str
         with contextlib.redirect_stdout(io.StringIO()):
             original_log(**kwargs)
         row = history.end_iteration(kwargs["it"], runner.logger, kwargs["collect_time"], kwargs["learn_time"],
-                                    runner.env.num_envs * distributed.world_size(), runner.cfg["num_steps_per_env"])
+                                    runner.env.num_envs * distributed.world_size(), runner.cfg["num_steps_per_env"],
+                                    kwargs)
         postfix = {k: f"{row[k]:.{d}f}" for k, d in (("reward", 2), ("episode_length", 0), ("mpjpe_mm", 1))
                    if k in row}
         postfix["steps/s"] = f"{row['env_steps_per_s']:.0f}"

@@ -68,7 +68,9 @@ class TrainingHistory:
         self._count.index_add_(0, clip_ids, torch.ones_like(body_error, dtype=torch.float32))
 
     def end_iteration(self, it: int, logger, collect_time: float, learn_time: float, num_envs: int,
-                      steps_per_env: int) -> dict:
+                      steps_per_env: int, learning: dict | None = None) -> dict:
+        """One history row; `learning`: rsl-rl's log() arguments, whose action std, learning rate and losses go
+        into the row (a run whose error stays flat can then be told apart: no step size left or no signal)."""
         wall = time.perf_counter() - self.start
         row = {"iteration": it, "wall_s": wall, "collect_s": collect_time, "learn_s": learn_time,
                "env_steps_per_s": steps_per_env * num_envs / (collect_time + learn_time),
@@ -77,6 +79,10 @@ class TrainingHistory:
             # iteration to iteration, with what rsl-rl's clocks leave out (logging, checkpoints, the progress bar)
             row["wall_env_steps_per_s"] = steps_per_env * num_envs / (wall - self._last_wall)
         self._last_wall = wall
+        if learning is not None:
+            row["action_std"] = float(learning["action_std"].mean())
+            row["learning_rate"] = float(learning["learning_rate"])
+            row.update({f"loss_{k}": float(v) for k, v in (learning.get("loss_dict") or {}).items()})
         if logger.rewbuffer:
             row["reward"] = statistics.mean(logger.rewbuffer)
             row["episode_length"] = statistics.mean(logger.lenbuffer)

@@ -34,3 +34,14 @@ def test_wall_clock_throughput_counts_time_outside_rsl_rl_clocks():
     assert "wall_env_steps_per_s" not in first
     assert second["wall_env_steps_per_s"] < 8 / 0.05 < second["env_steps_per_s"]
     assert h.summary()["wall_env_steps_per_s"] == second["wall_env_steps_per_s"]
+
+
+def test_rows_carry_the_policy_std_learning_rate_and_losses():
+    h = TrainingHistory(["a"], torch.device("cpu"))
+    learning = {"action_std": torch.tensor([0.04, 0.06]), "learning_rate": torch.tensor(3e-4),
+                "loss_dict": {"value": torch.tensor(0.5), "surrogate": -0.01}}
+    row = h.end_iteration(0, FakeLogger(), collect_time=1.0, learn_time=1.0, num_envs=1, steps_per_env=1,
+                          learning=learning)
+    assert abs(row["action_std"] - 0.05) < 1e-6 and abs(row["learning_rate"] - 3e-4) < 1e-9
+    assert row["loss_value"] == 0.5 and row["loss_surrogate"] == -0.01
+    assert "action_std" not in h.end_iteration(1, FakeLogger(), 1.0, 1.0, 1, 1)
