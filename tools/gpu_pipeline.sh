@@ -6,7 +6,8 @@
 #   distill   eval of the experts ($EXPERTS, default outputs/expert_gpu/experts) + flow DAgger, MLP DAgger and
 #             multi-motion PPO side by side ($MIN each; RUNS= a subset of "flow mlp ppo"), evals
 #   residual  residual PPO ablations on the flow student ($BASE, default the distill phase's run) side by side ($MIN each;
-#             RESIDUAL_RUNS= a subset of "full no_motor no_dr no_power", RESUME=1 goes on, EVAL=0 skips the evals),
+#             RESIDUAL_RUNS= a subset of "full no_motor no_dr no_power" and of the names RESIDUAL_VARIANTS defines,
+#             RESUME=1 goes on, EVAL=0 skips the evals),
 #             evals under the envelope, a slim fp16 copy of the full residual checkpoint (in parts) for ONNX export
 #   bench     GPU-only tests, then env throughput at $WORLDS (default 8192) with env.compile off and on (and on
 #             with the expert stage's observation groups policy + critic only; BENCH_VARIANTS), then
@@ -136,9 +137,16 @@ residual)
   # (RESUME=1 goes on from each run's last checkpoint, EVAL=0 skips the evals of an intermediate call)
   declare -A ablation=([full]="" [no_motor]=stage.motor_constraints=false [no_dr]=stage.aggressive_dr=false
                        [no_power]=stage.power_penalty=false)
+  # RESIDUAL_VARIANTS: further named runs, "name:overrides;name:overrides" (e.g. an A/B of the PPO step size:
+  # "fixed_lr:stage.ppo.schedule=fixed;std02:stage.init_noise_std=0.2"); each name then goes into RESIDUAL_RUNS
+  IFS=';' read -ra res_variants <<< "${RESIDUAL_VARIANTS:-}"
+  for v in "${res_variants[@]}"; do
+    [[ "$v" == *:* && -n "${v%%:*}" ]] || { echo "RESIDUAL_VARIANTS: '$v' is not name:overrides" >&2; exit 2; }
+    ablation[${v%%:*}]="${v#*:}"
+  done
   read -ra res_runs <<< "${RESIDUAL_RUNS:-full no_motor no_dr no_power}"
   for r in "${res_runs[@]}"; do
-    [ -n "${ablation[$r]+set}" ] || { echo "RESIDUAL_RUNS: unknown run '$r' (full no_motor no_dr no_power)" >&2; exit 2; }
+    [ -n "${ablation[$r]+set}" ] || { echo "RESIDUAL_RUNS: unknown run '$r' (${!ablation[*]})" >&2; exit 2; }
     train stage=residual "${common[@]}" ${ablation[$r]} ${RESUME:+resume=true} run_name=residual_$r \
       > outputs/residual_$r.txt 2>&1 &
   done
@@ -152,13 +160,17 @@ residual)
         > outputs/evalres_residual_$r.txt 2>&1 &
     done
     # Tab. II row "+ residual": the clips' own training conditions (as the other Tab. II rows)
-    evaluate checkpoint=outputs/residual_full out=outputs/eval_res/residual_full_train > outputs/evalres_train.txt 2>&1 &
+    if [[ " ${res_runs[*]} " == *" full "* ]]; then
+      evaluate checkpoint=outputs/residual_full out=outputs/eval_res/residual_full_train > outputs/evalres_train.txt 2>&1 &
+    fi
     wait
   fi
   for f in outputs/residual_*.txt outputs/evalres_*.txt; do echo "== $f"; log 6 < "$f"; done | tee "$OUT/residual_logs.txt"
-  slim=$(python3 tools/slim_checkpoint.py outputs/residual_full outputs/residual_full_slim | tee -a "$OUT/residual_logs.txt" \
-    | sed 's/.* -> \(.*\) (.*/\1/')
-  split -b 15M "$slim" "$OUT/$(basename "$slim").part-"   # rejoin: cat <name>.part-* > outputs/residual_full_slim/<name>
+  if [[ " ${res_runs[*]} " == *" full "* ]]; then
+    slim=$(python3 tools/slim_checkpoint.py outputs/residual_full outputs/residual_full_slim | tee -a "$OUT/residual_logs.txt" \
+      | sed 's/.* -> \(.*\) (.*/\1/')
+    split -b 15M "$slim" "$OUT/$(basename "$slim").part-"   # rejoin: cat <name>.part-* > outputs/residual_full_slim/<name>
+  fi
   tar czf "$OUT/residual_gpu.tgz" outputs/eval_res outputs/residual_*/{history.json,summary.json}
   ;;
 teacher)
