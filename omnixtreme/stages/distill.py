@@ -51,7 +51,8 @@ from omnixtreme import distributed
 from omnixtreme.config import ConfigError
 from omnixtreme.envs.config import ground_motion_of, reference_lookahead_of
 from omnixtreme.stages.distill_utils import (Timer, bf16_autocast, check_lookahead, gpu_memory, gradient_steps,
-                                             inference_benchmark, inherit_grounding, resume_student)
+                                             inference_benchmark, inherit_grounding, resume_student,
+                                             sampler_state)
 
 
 @dataclass
@@ -212,7 +213,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     "dr_overrides": env_raw.get("dr_overrides") or {}}
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    start_it, history = resume_student(run_dir, student, optimizer, device) if cfg.resume else (0, [])
+    start_it, history = resume_student(run_dir, student, optimizer, device, env) if cfg.resume else (0, [])
     distributed.broadcast_module(student)  # every rank starts from rank 0's student
     main, ranks = distributed.is_main(), distributed.world_size()
     writer = SummaryWriter(log_dir=str(run_dir)) if main else None
@@ -221,6 +222,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
     def checkpoint(it: int) -> Path:
         path = run_dir / f"student_{it}.pt"
         save_student(path, student, optimizer=optimizer.state_dict(), iteration=it, history=history,
+                     **sampler_state(env),
                      train_config=train_config, teachers=teachers.names, stage=dataclasses.asdict(s))
         return path
 

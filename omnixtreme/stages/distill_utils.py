@@ -71,9 +71,15 @@ def gpu_memory(device) -> dict[str, float]:
             "gpu_max_reserved_mb": torch.cuda.max_memory_reserved(device) / 2**20}
 
 
-def resume_student(run_dir, model, optimizer, device) -> tuple[int, list]:
-    """Load the newest `student_<it>.pt` of run_dir into model and optimizer: (next iteration, history).
-    (0, []) when the run has no checkpoint yet."""
+def sampler_state(env) -> dict:
+    """The start sampler's failure weights, for a student checkpoint (`resume_student` puts them back)."""
+    return {"sampler_fail_ema": env.sampler.fail_ema.detach().cpu()}
+
+
+def resume_student(run_dir, model, optimizer, device, env=None) -> tuple[int, list]:
+    """Load the newest `student_<it>.pt` of run_dir into model and optimizer (and, with `env`, the start
+    sampler's failure weights saved by `sampler_state`): (next iteration, history). (0, []) when the run has no
+    checkpoint yet."""
     from omnixtreme.policies.student import student_checkpoints
 
     checkpoints = student_checkpoints(run_dir)
@@ -83,6 +89,13 @@ def resume_student(run_dir, model, optimizer, device) -> tuple[int, list]:
     saved = torch.load(last, map_location=device, weights_only=False)
     model.load_state_dict(saved["model"])
     optimizer.load_state_dict(saved["optimizer"])
+    ema = saved.get("sampler_fail_ema")
+    if env is not None and ema is not None:
+        if ema.shape == env.sampler.fail_ema.shape:  # else: other clips; the sampler starts from uniform
+            env.sampler.fail_ema.copy_(ema.to(env.sampler.fail_ema.device))
+        else:
+            print(f"warning: {last}: sampler state for {ema.numel()} bins, the motion now has "
+                  f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
     print(f"resumed from {last} (iteration {saved['iteration']})")
     return int(saved["iteration"]) + 1, list(saved.get("history", []))
 

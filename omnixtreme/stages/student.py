@@ -34,7 +34,13 @@ from tqdm import tqdm
 
 from omnixtreme.config import ConfigError
 from omnixtreme.stages.distill import DistillConfig
-from omnixtreme.stages.distill_utils import Timer, gradient_steps, inference_benchmark, resume_student
+from omnixtreme.stages.distill_utils import (
+    Timer,
+    gradient_steps,
+    inference_benchmark,
+    resume_student,
+    sampler_state,
+)
 
 
 @dataclass
@@ -131,7 +137,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
                     "dr_overrides": env_raw.get("dr_overrides") or {}}
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    start_it, history = resume_student(run_dir, student, optimizer, device) if cfg.resume else (0, [])
+    start_it, history = resume_student(run_dir, student, optimizer, device, env) if cfg.resume else (0, [])
     writer = SummaryWriter(log_dir=str(run_dir))
     timer = Timer(device)
     last_ckpt = None
@@ -181,6 +187,7 @@ def run(cfg: DictConfig, run_dir: Path) -> dict:
         if (it + 1) % s.save_interval == 0 or it == s.max_iterations - 1 or stopped_by_budget:
             last_ckpt = run_dir / f"student_{it}.pt"
             save_student(last_ckpt, student, optimizer=optimizer.state_dict(), iteration=it, history=history,
+                         **sampler_state(env),
                          train_config=train_config, teacher=str(teacher.checkpoint), stage=dataclasses.asdict(s))
         if stopped_by_budget:
             break

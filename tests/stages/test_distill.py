@@ -47,6 +47,10 @@ def test_dagger_drives_the_flow_loss_down_and_resumes(experts, tmp_path):
         assert summary["throughput"][key] > 0, key
     print("CPU throughput:", json.dumps(summary["throughput"]))
     assert (run / "student_3.pt").is_file() and list(run.glob("events.out.tfevents.*"))
+    # the start sampler's failure weights travel in the checkpoint: poison them; the resumed run must go on from them
+    saved = torch.load(run / "student_3.pt", weights_only=False)
+    saved["sampler_fail_ema"].fill_(0.777)
+    torch.save(saved, run / "student_3.pt")
 
     second = distill(f"experts={experts}", "stage.max_iterations=5", "resume=true", f"output_root={tmp_path}",
                      "run_name=flow")
@@ -56,6 +60,7 @@ def test_dagger_drives_the_flow_loss_down_and_resumes(experts, tmp_path):
     history = json.loads((run / "history.json").read_text())
     assert summary["iterations"] == 5 and [r["iteration"] for r in history] == [0, 1, 2, 3, 4]
     assert summary["checkpoint"].endswith("student_4.pt")
+    assert bool((torch.load(run / "student_4.pt", weights_only=False)["sampler_fail_ema"] > 0.5).all())
     # the resumed student went on from the trained one, not from scratch
     assert history[4]["loss"] < 0.9 * history[0]["loss"], [r["loss"] for r in history]
 
