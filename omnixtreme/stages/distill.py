@@ -23,9 +23,9 @@ preset's, i.e. the same sensor noise the experts were trained with: fidelity-pre
 robustness, not so much that the label stops being a function of what the student sees), and the run's DR
 preset (`dr=moderate` by default). The teacher reads its own noisy `policy` group, as in its training.
 
-Resume (`resume=true`): the latest `student_<it>.pt` restores the student, its normaliser and the optimizer,
-and the beta schedule continues from the iteration; the replay buffer is not saved (it can be GBs), it
-refills from the resumed student's rollouts.
+Resume (`resume=true`): the latest `student_<it>.pt` restores the student, its normaliser, the optimizer and
+the start sampler's failure weights, and the beta schedule continues from the iteration; the replay buffer is
+not saved (it can be GBs), it refills from the resumed student's rollouts.
 
 Data-parallel (torchrun, omnixtreme/distributed.py): every rank runs its own `num_envs` worlds (all clips spread
 over them, so num_envs >= the number of experts per rank), its own teachers and its own replay buffer; the
