@@ -79,10 +79,12 @@ class TrainingHistory:
             # iteration to iteration, with what rsl-rl's clocks leave out (logging, checkpoints, the progress bar)
             row["wall_env_steps_per_s"] = steps_per_env * num_envs / (wall - self._last_wall)
         self._last_wall = wall
-        if learning is not None:
+        learning = learning or {}
+        if learning.get("action_std") is not None:
             row["action_std"] = float(learning["action_std"].mean())
+        if learning.get("learning_rate") is not None:
             row["learning_rate"] = float(learning["learning_rate"])
-            row.update({f"loss_{k}": float(v) for k, v in (learning.get("loss_dict") or {}).items()})
+        row.update({f"loss_{k}": float(v) for k, v in (learning.get("loss_dict") or {}).items()})
         if logger.rewbuffer:
             row["reward"] = statistics.mean(logger.rewbuffer)
             row["episode_length"] = statistics.mean(logger.lenbuffer)
