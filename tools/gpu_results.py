@@ -226,22 +226,35 @@ def residual(root: Path, device: str, notes: str = "", sim2sim: Path | None = No
                  ("+ residual w/o motor constraints", "residual_no_motor"),
                  ("+ residual w/o aggressive DR", "residual_no_dr"),
                  ("+ residual w/o power penalty", "residual_no_power")]
+    # runs that did not happen get no row (e.g. the full residual alone); named variants of the pipeline's
+    # RESIDUAL_VARIANTS (outputs/eval_res/residual_<name>) get theirs after the ablations
+    known = {name for _, name in ablations} | {"residual_full_train"}
+    ablations += [(f"+ residual variant `{p.name.removeprefix('residual_')}`", p.name)
+                  for p in sorted((out / "eval_res").glob("residual_*")) if p.name not in known]
     rows = []
     for label, name in ablations:
-        ev = _load(out / "eval_res" / name / "eval.json")
+        ev_path = out / "eval_res" / name / "eval.json"
+        if not ev_path.exists():
+            continue
+        ev = _load(ev_path)
         s = out / name / "summary.json"
         train = _load(s) if s.exists() and name != "distill_flow_gpu" else {}
+        h = out / name / "history.json"
+        last = (_load(h)["iterations"] or [{}])[-1] if h.exists() and name != "distill_flow_gpu" else {}
         rows.append({"variant": label, "run": name, **_metrics(ev["aggregate"]),
                      "training": {k: train.get(k) for k in ("iterations", "wall_s", "ppo_env_steps_per_s",
-                                                            "actuator", "dr", "power_penalty")}})
-    tab2 = _load(out / "eval_res" / "residual_full_train" / "eval.json")
+                                                            "actuator", "dr", "power_penalty")}
+                     | {k: last[k] for k in ("action_std", "learning_rate") if k in last}})
+    tab2_path = out / "eval_res" / "residual_full_train" / "eval.json"
+    tab2 = _load(tab2_path) if tab2_path.exists() else None
     flow_train = out / "eval" / "distill_flow_gpu" / "eval.json"
     ev_ab = _load(out / "eval_res" / ablations[0][1] / "eval.json")
     result = {"what": "OmniXtreme Tab. IV ablations under the actuation-aware plant, and the Tab. II '+ residual' row",
               "device": device, "commands": {"pipeline": PIPELINE.format(phase="residual")},
               "ablation_eval_settings": ev_ab["settings"], "ablations": rows,
               "tab2": {"flow pretrain": _metrics(_load(flow_train)["aggregate"]) if flow_train.exists() else None,
-                       "+ residual": _metrics(tab2["aggregate"]), "eval_settings": tab2["settings"]},
+                       "+ residual": _metrics(tab2["aggregate"]) if tab2 else None,
+                       "eval_settings": tab2["settings"] if tab2 else None},
               "goal": "residual improves MPJPE and success over pretrain "
                       "(OmniXtreme: 30.93 mm / 98.54 % vs 32.65 / 97.17)"}
     md = [f"# Residual: OmniXtreme Tab. IV ablations ({device})", "", f"Reproduce: `{result['commands']['pipeline']}`.",
@@ -250,11 +263,13 @@ def residual(root: Path, device: str, notes: str = "", sim2sim: Path | None = No
           "|---|---:|---:|---:|---:|---:|"]
     for r in rows:
         md.append(_table_row(r["variant"], r, [str(r["training"]["iterations"] or "—")]))
-    md += ["", f"Tab. II rows (each policy's training conditions; {_settings_line(tab2)}):", "",
-           "| method | MPJPE [mm] | Δvel [mm/frame] | Δacc [mm/frame²] | success [%] |", "|---|---:|---:|---:|---:|"]
-    if result["tab2"]["flow pretrain"]:
-        md.append(_table_row("flow pretrain", result["tab2"]["flow pretrain"]))
-    md.append(_table_row("+ residual", result["tab2"]["+ residual"]))
+    if tab2:
+        md += ["", f"Tab. II rows (each policy's training conditions; {_settings_line(tab2)}):", "",
+               "| method | MPJPE [mm] | Δvel [mm/frame] | Δacc [mm/frame²] | success [%] |",
+               "|---|---:|---:|---:|---:|"]
+        if result["tab2"]["flow pretrain"]:
+            md.append(_table_row("flow pretrain", result["tab2"]["flow pretrain"]))
+        md.append(_table_row("+ residual", result["tab2"]["+ residual"]))
     result["notes"] = notes
     if notes:
         md[4:4] = [notes, ""]

@@ -102,6 +102,24 @@ def test_residual_tables_with_sim2sim_and_parity(tmp_path):
     assert data["sim2sim"]["seeds"] == 3 and data["parity"]["passed"] and data["notes"] == "A note."
 
 
+
+def test_residual_table_of_the_runs_that_happened_and_named_variants(tmp_path):
+    out = tmp_path / "outputs"
+    for i, run in enumerate(("distill_flow_gpu", "residual_full", "residual_std02")):
+        _eval(out / "eval_res" / run, 60.0 - i, 0.3 + 0.1 * i, se=(1.5, 0.05))
+        (out / run).mkdir(parents=True)
+        (out / run / "summary.json").write_text(json.dumps({"iterations": 200 + i}))
+        (out / run / "history.json").write_text(json.dumps({"iterations": [
+            {"iteration": 0, "action_std": 0.2, "learning_rate": 1e-5}]}))
+    md = _run("residual", tmp_path, "--device", "TestGPU", "--out", tmp_path / "docs")
+    assert "| + residual (full) | 59.0 ± 1.5 |" in md and "| + residual variant `std02` | 58.0 ± 1.5 |" in md
+    assert "w/o motor" not in md and "Tab. II rows" not in md  # no such runs / no Tab. II eval in this call
+    data = json.loads((tmp_path / "docs" / "residual.json").read_text())
+    assert data["ablations"][2]["training"] == {"iterations": 202, "wall_s": None, "ppo_env_steps_per_s": None,
+                                                "actuator": None, "dr": None, "power_penalty": None,
+                                                "action_std": 0.2, "learning_rate": 1e-5}
+    assert data["tab2"]["+ residual"] is None
+
 def test_experts_train_command_carries_the_runs_overrides(tmp_path):
     from tools.gpu_results import _train_command
 
