@@ -9,7 +9,7 @@ install:
 	$(PY) -m pip install -q -e ".[test]"
 
 test:
-	$(PY) -m pytest tests
+	$(PY) -m pytest tests --durations=15
 
 demo:
 	$(PY) -m omnixtreme.train stage=expert
