@@ -81,7 +81,7 @@ class TrainingHistory:
         self._last_wall = wall
         learning = learning or {}
         if learning.get("action_std") is not None:
-            row["action_std"] = float(learning["action_std"].mean())
+            row["action_std"] = float(learning["action_std"].detach().mean())
         if learning.get("learning_rate") is not None:
             row["learning_rate"] = float(learning["learning_rate"])
         row.update({f"loss_{k}": float(v) for k, v in (learning.get("loss_dict") or {}).items()})
