@@ -89,13 +89,10 @@ def resume_student(run_dir, model, optimizer, device, env=None) -> tuple[int, li
     saved = torch.load(last, map_location=device, weights_only=False)
     model.load_state_dict(saved["model"])
     optimizer.load_state_dict(saved["optimizer"])
-    ema = saved.get("sampler_fail_ema")
-    if env is not None and ema is not None:
-        if ema.shape == env.sampler.fail_ema.shape:  # else: other clips; the sampler starts from uniform
-            env.sampler.fail_ema.copy_(ema.to(env.sampler.fail_ema.device))
-        else:
-            print(f"warning: {last}: sampler state for {ema.numel()} bins, the motion now has "
-                  f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
+    if env is not None and saved.get("sampler_fail_ema") is not None:
+        from omnixtreme.stages.expert import restore_sampler_weights
+
+        restore_sampler_weights(env, saved["sampler_fail_ema"], last)
     print(f"resumed from {last} (iteration {saved['iteration']})")
     return int(saved["iteration"]) + 1, list(saved.get("history", []))
 

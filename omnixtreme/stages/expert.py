@@ -157,17 +157,25 @@ def save_training_state(run_dir: Path, history: TrainingHistory, env, iteration:
     tmp.replace(run_dir / SAMPLER_STATE)
 
 
+def restore_sampler_weights(env, fail_ema: torch.Tensor, source: Path) -> bool:
+    """Put saved start-sampler failure weights back into env's sampler; False (with a warning naming `source`)
+    where they were saved for other clips: the sampler then starts from uniform."""
+    if fail_ema.shape != env.sampler.fail_ema.shape:
+        print(f"warning: {source}: sampler state for {fail_ema.numel()} bins, the motion now has "
+              f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
+        return False
+    env.sampler.fail_ema.copy_(fail_ema.to(env.sampler.fail_ema.device))
+    return True
+
+
 def load_sampler_state(run_dir: Path, env) -> int | None:
     """Restore the sampler's failure EMA saved by `save_training_state` (None: nothing saved / other clips)."""
     path = run_dir / SAMPLER_STATE
     if not path.is_file():
         return None
     state = torch.load(path, map_location="cpu")
-    if state["fail_ema"].shape != env.sampler.fail_ema.shape:
-        print(f"warning: {path}: sampler state for {state['fail_ema'].numel()} bins, the motion now has "
-              f"{env.sampler.fail_ema.numel()}; starting the sampler from uniform")
+    if not restore_sampler_weights(env, state["fail_ema"], path):
         return None
-    env.sampler.fail_ema.copy_(state["fail_ema"].to(env.sampler.fail_ema.device))
     adaptive = getattr(getattr(env, "rewards", None), "adaptive", None)
     if adaptive is not None and "reward_std" in state and not adaptive.load_state_dict(state["reward_std"]):
         print(f"warning: {path}: adaptive reward sigmas saved for other clips or terms; starting from the config's")
