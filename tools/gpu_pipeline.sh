@@ -145,6 +145,7 @@ residual)
     ablation[${v%%:*}]="${v#*:}"
   done
   read -ra res_runs <<< "${RESIDUAL_RUNS:-full no_motor no_dr no_power}"
+  full_ran=0; [[ " ${res_runs[*]} " == *" full "* ]] && full_ran=1   # the Tab. II eval and the slim copy need it
   for r in "${res_runs[@]}"; do
     [ -n "${ablation[$r]+set}" ] || { echo "RESIDUAL_RUNS: unknown run '$r' (${!ablation[*]})" >&2; exit 2; }
     train stage=residual "${common[@]}" ${ablation[$r]} ${RESUME:+resume=true} run_name=residual_$r \
@@ -160,13 +161,13 @@ residual)
         > outputs/evalres_residual_$r.txt 2>&1 &
     done
     # Tab. II row "+ residual": the clips' own training conditions (as the other Tab. II rows)
-    if [[ " ${res_runs[*]} " == *" full "* ]]; then
+    if [ "$full_ran" = 1 ]; then
       evaluate checkpoint=outputs/residual_full out=outputs/eval_res/residual_full_train > outputs/evalres_train.txt 2>&1 &
     fi
     wait
   fi
   for f in outputs/residual_*.txt outputs/evalres_*.txt; do echo "== $f"; log 6 < "$f"; done | tee "$OUT/residual_logs.txt"
-  if [[ " ${res_runs[*]} " == *" full "* ]]; then
+  if [ "$full_ran" = 1 ]; then
     slim=$(python3 tools/slim_checkpoint.py outputs/residual_full outputs/residual_full_slim | tee -a "$OUT/residual_logs.txt" \
       | sed 's/.* -> \(.*\) (.*/\1/')
     split -b 15M "$slim" "$OUT/$(basename "$slim").part-"   # rejoin: cat <name>.part-* > outputs/residual_full_slim/<name>

@@ -237,10 +237,10 @@ def residual(root: Path, device: str, notes: str = "", sim2sim: Path | None = No
         if not ev_path.exists():
             continue
         ev = _load(ev_path)
-        s = out / name / "summary.json"
-        train = _load(s) if s.exists() and name != "distill_flow_gpu" else {}
-        h = out / name / "history.json"
-        last = (_load(h)["iterations"] or [{}])[-1] if h.exists() and name != "distill_flow_gpu" else {}
+        trained = name != "distill_flow_gpu"  # the base's run folder is the distill stage's
+        s, h = out / name / "summary.json", out / name / "history.json"
+        train = _load(s) if trained and s.exists() else {}
+        last = (_load(h)["iterations"] or [{}])[-1] if trained and h.exists() else {}
         rows.append({"variant": label, "run": name, **_metrics(ev["aggregate"]),
                      "training": {k: train.get(k) for k in ("iterations", "wall_s", "ppo_env_steps_per_s",
                                                             "actuator", "dr", "power_penalty")}

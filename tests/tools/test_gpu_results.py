@@ -102,7 +102,6 @@ def test_residual_tables_with_sim2sim_and_parity(tmp_path):
     assert data["sim2sim"]["seeds"] == 3 and data["parity"]["passed"] and data["notes"] == "A note."
 
 
-
 def test_residual_table_of_the_runs_that_happened_and_named_variants(tmp_path):
     out = tmp_path / "outputs"
     for i, run in enumerate(("distill_flow_gpu", "residual_full", "residual_std02")):
@@ -119,6 +118,7 @@ def test_residual_table_of_the_runs_that_happened_and_named_variants(tmp_path):
                                                 "actuator": None, "dr": None, "power_penalty": None,
                                                 "action_std": 0.2, "learning_rate": 1e-5}
     assert data["tab2"]["+ residual"] is None
+
 
 def test_experts_train_command_carries_the_runs_overrides(tmp_path):
     from tools.gpu_results import _train_command
